@@ -1,0 +1,187 @@
+"""Typed, validated views of `params.yaml`: one frozen dataclass per group.
+
+Every field is documented where it is declared. Loading is strict: an unknown key, a wrong type or a bad value
+stops with a `RailError` naming the file and the dotted field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+from rail.errors import RailError
+
+ENV_IDS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5")
+TIERS = ("expert", "medium-expert", "medium", "medium-replay", "random")
+SUPPLEMENTARY_TIERS = TIERS[1:]
+Source = Literal["auto", "zoo", "train", "minari", "d4rl"]
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class ZooConfig:
+    """Rolling out pretrained agents in an rl-baselines3-zoo folder (`ALGO/ENV-v3_1/ENV-v3.zip`)."""
+
+    agents_dir: str = "../shared/agents"  # the zoo folder; referenced, never copied into the repo
+    expert: str = "auto"  # algo whose agent is the expert; auto = the best measured return
+    medium: str = "auto"  # algo of the medium agent; auto = return nearest 1/3 of the expert's (D4RL)
+    probe_episodes: int = 2  # episodes per agent to measure its return when choosing roles
+
+    def __post_init__(self) -> None:
+        _check(self.probe_episodes >= 1, "probe_episodes", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The self-contained D4RL recipe: an SB3 SAC expert trained here, with checkpoints."""
+
+    total_steps: int = 100_000  # SAC environment steps (about 60/s on one core here)
+    learning_starts: int = 10_000  # uniform-random steps before learning (they open the replay buffer)
+    checkpoints: int = 10  # evenly spaced policy snapshots; medium is chosen among them
+    eval_episodes: int = 3  # episodes to measure each checkpoint's return
+
+    def __post_init__(self) -> None:
+        _check(self.total_steps >= 2, "total_steps", "must be >= 2")
+        _check(0 <= self.learning_starts < self.total_steps, "learning_starts", "must be in [0, total_steps)")
+        _check(self.checkpoints >= 1, "checkpoints", "must be >= 1")
+        _check(self.eval_episodes >= 1, "eval_episodes", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class DemosConfig:
+    """The `demos` stage: expert and supplementary demonstration datasets per env."""
+
+    source: Source = "auto"  # auto = zoo where agents_dir has the env's agents, else train
+    seed: int = 0  # seeds every rollout, the SAC run and the random tier
+    deterministic: bool = False  # False: sample the demonstrators' stochastic policies, as D4RL did
+    n_envs: int = 16  # environments stepped in lockstep so that the policy runs on batches
+    expert_episodes: int = 10  # size of D_E (the paper's realistic setting: 10 episodes, about 10k steps)
+    # transitions per supplementary tier; their union is D_S (absent or 0 = tier left out)
+    supplementary_transitions: dict[str, int] = field(
+        default_factory=lambda: {
+            "medium-expert": 50_000,
+            "medium": 50_000,
+            "medium-replay": 50_000,
+            "random": 50_000,
+        }
+    )
+    zoo: ZooConfig = field(default_factory=ZooConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    # for source minari / d4rl: env -> tier -> path of the file or folder to import
+    imports: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check(self.n_envs >= 1, "n_envs", "must be >= 1")
+        _check(self.expert_episodes >= 1, "expert_episodes", "must be >= 1")
+        for tier, n in self.supplementary_transitions.items():
+            _check(
+                tier in SUPPLEMENTARY_TIERS,
+                f"supplementary_transitions.{tier}",
+                f"unknown tier; expected one of {list(SUPPLEMENTARY_TIERS)}",
+            )
+            _check(n >= 0, f"supplementary_transitions.{tier}", "must be >= 0")
+        for env_id, paths in self.imports.items():
+            _check(env_id in ENV_IDS, f"imports.{env_id}", f"unknown env; expected one of {list(ENV_IDS)}")
+            for tier in paths:
+                _check(
+                    tier in TIERS, f"imports.{env_id}.{tier}", f"unknown tier; expected one of {list(TIERS)}"
+                )
+
+
+@dataclass(frozen=True)
+class Params:
+    """The whole of `params.yaml`."""
+
+    envs: list[str] = field(default_factory=lambda: ["Hopper-v5"])  # the envs every stage's matrix runs over
+    demos: DemosConfig = field(default_factory=DemosConfig)
+
+    def __post_init__(self) -> None:
+        _check(len(self.envs) > 0, "envs", "must list at least one env")
+        for env_id in self.envs:
+            _check(env_id in ENV_IDS, "envs", f"unknown env {env_id!r}; expected one of {list(ENV_IDS)}")
+
+
+class _FieldError(ValueError):
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
+
+
+def _check(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise _FieldError(key, message)
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Read and validate `params.yaml`."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise RailError(f"{path}: file not found (run from the repository root, or pass --params)") from None
+    except yaml.YAMLError as exc:
+        raise RailError(f"{path}: not valid YAML: {exc}") from None
+    return from_dict(Params, data if data is not None else {}, source=str(path))
+
+
+def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "") -> T:
+    """Build dataclass `cls` from a mapping, checking every key, type and value."""
+    where = f"{source}: field '{prefix.rstrip('.')}'" if prefix else source
+    if not isinstance(data, dict):
+        raise RailError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise RailError(f"{source}: unknown field '{prefix}{unknown[0]}' (known: {', '.join(sorted(known))})")
+    values = {key: _coerce(hints[key], value, source, f"{prefix}{key}") for key, value in data.items()}
+    try:
+        return cls(**values)
+    except _FieldError as exc:
+        raise RailError(f"{source}: field '{prefix}{exc.key}': {exc}") from None
+
+
+def _coerce(hint: Any, value: Any, source: str, key: str) -> Any:
+    origin, args = get_origin(hint), get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value, source=source, prefix=f"{key}.")  # type: ignore[arg-type]
+    if origin in (Union, types.UnionType):
+        for option in args:
+            try:
+                return _coerce(option, value, source, key)
+            except RailError:
+                continue
+        raise _type_error(source, key, hint, value)
+    if origin is Literal:
+        if value not in args:
+            raise RailError(f"{source}: field '{key}': {value!r} is not one of {list(args)}")
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise _type_error(source, key, hint, value)
+        return [_coerce(args[0], item, source, f"{key}[{i}]") for i, item in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise _type_error(source, key, hint, value)
+        return {str(k): _coerce(args[1], v, source, f"{key}.{k}") for k, v in value.items()}
+    if hint is type(None):
+        if value is not None:
+            raise _type_error(source, key, hint, value)
+        return None
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and isinstance(value, bool):
+        raise _type_error(source, key, hint, value)
+    if not isinstance(value, hint):
+        raise _type_error(source, key, hint, value)
+    return value
+
+
+def _type_error(source: str, key: str, hint: Any, value: Any) -> RailError:
+    name = getattr(hint, "__name__", str(hint))
+    return RailError(f"{source}: field '{key}': expected {name}, got {value!r} ({type(value).__name__})")

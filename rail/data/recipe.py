@@ -1,0 +1,100 @@
+"""The D4RL-style tiers, rolled out from an expert and a medium demonstrator.
+
+expert: `expert_episodes` episodes of the expert (D_E). Supplementary tiers (D_S), fresh rollouts apart from D_E:
+medium-expert = half medium, half expert (as D4RL concatenated them); medium; medium-replay = a replay buffer
+when the source has one, else the stand-in below; random = uniform actions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rail.config import DemosConfig
+from rail.data.dataset import Transitions
+from rail.data.rollout import Policy, rollout, uniform_policy
+from rail.envs import episode_seed, make_env
+
+REPLAY_STAND_IN = (
+    "stand-in for a replay buffer (the source has none): rollouts of the medium agent in which each action is "
+    "replaced by a uniform random one with probability epsilon, falling linearly from 1 to 0 across the tier, "
+    "so the data moves from random-like to medium behaviour as a training run's buffer does"
+)
+
+
+@dataclass(frozen=True)
+class Demonstrator:
+    policy: Policy
+    provenance: dict[str, Any]  # what it is: kind, agent file and hash, checkpoint, ...
+
+
+@dataclass(frozen=True)
+class Tier:
+    data: Transitions
+    source: dict[str, Any]
+    description: str
+
+
+def rollout_tiers(
+    env_id: str, cfg: DemosConfig, *, expert: Demonstrator, medium: Demonstrator, replay: Tier | None = None
+) -> dict[str, Tier]:
+    """All tiers of the default recipe; supplementary tiers whose size is 0 are left out."""
+
+    def run(policy: Policy, stream: str, **size: int) -> Transitions:
+        episodes = rollout(
+            env_id, policy, seed=cfg.seed, stream=stream, n_envs=cfg.n_envs, desc=f"{env_id} {stream}", **size
+        )  # type: ignore[arg-type]
+        return Transitions.from_episodes(episodes)
+
+    sizes = cfg.supplementary_transitions
+    tiers = {
+        "expert": Tier(
+            run(expert.policy, "expert", n_episodes=cfg.expert_episodes),
+            expert.provenance,
+            "the expert demonstrator's rollouts (D_E)",
+        )
+    }
+    if n := sizes.get("medium-expert", 0):
+        parts = [
+            run(medium.policy, "medium-expert/medium", n_transitions=n // 2),
+            run(expert.policy, "medium-expert/expert", n_transitions=n - n // 2),
+        ]
+        tiers["medium-expert"] = Tier(
+            Transitions.concat(parts),
+            {"parts": [medium.provenance, expert.provenance]},
+            "medium rollouts then expert rollouts, as D4RL's medium-expert",
+        )
+    if n := sizes.get("medium", 0):
+        tiers["medium"] = Tier(
+            run(medium.policy, "medium", n_transitions=n),
+            medium.provenance,
+            "the medium demonstrator's rollouts",
+        )
+    if sizes.get("medium-replay", 0):
+        tiers["medium-replay"] = replay or stand_in_replay(env_id, cfg, medium)
+    if n := sizes.get("random", 0):
+        env = make_env(env_id)
+        rng = np.random.default_rng(episode_seed(cfg.seed, "random/actions", 0))
+        policy = uniform_policy(env.action_space.low, env.action_space.high, rng)
+        tiers["random"] = Tier(
+            run(policy, "random", n_transitions=n), {"kind": "random"}, "uniform random actions"
+        )
+    return tiers
+
+
+def stand_in_replay(env_id: str, cfg: DemosConfig, medium: Demonstrator) -> Tier:
+    n = cfg.supplementary_transitions["medium-replay"]
+    episodes = rollout(
+        env_id,
+        medium.policy,
+        seed=cfg.seed,
+        stream="medium-replay",
+        n_transitions=n,
+        n_envs=cfg.n_envs,
+        epsilon=lambda progress: 1.0 - progress,
+        desc=f"{env_id} medium-replay",
+    )
+    source = {"kind": "stand-in", "agent": medium.provenance, "perturbation": "epsilon-uniform, 1 -> 0"}
+    return Tier(Transitions.from_episodes(episodes), source, REPLAY_STAND_IN)

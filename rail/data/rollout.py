@@ -1,0 +1,112 @@
+"""Batched rollouts: several envs stepped in lockstep so that the demonstrator runs on a batch per step."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rail.data.dataset import Episode
+from rail.envs import episode_seed, make_env
+
+# (observations (n, obs_dim), steps within their episodes (n,)) -> actions (n, action_dim)
+Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class _Slot:
+    episode: int
+    epsilon: float
+    obs: list[np.ndarray] = field(default_factory=list)
+    action: list[np.ndarray] = field(default_factory=list)
+    reward: list[float] = field(default_factory=list)
+
+
+def uniform_policy(action_low: np.ndarray, action_high: np.ndarray, rng: np.random.Generator) -> Policy:
+    """The random demonstrator: uniform actions in the action box."""
+    return lambda obs, steps: rng.uniform(action_low, action_high, size=(len(obs), len(action_low)))
+
+
+def rollout(
+    env_id: str,
+    policy: Policy,
+    *,
+    seed: int,
+    stream: str,
+    n_episodes: int | None = None,
+    n_transitions: int | None = None,
+    n_envs: int = 16,
+    epsilon: Callable[[float], float] | None = None,
+    desc: str = "",
+) -> list[Episode]:
+    """Roll out `policy` for exactly `n_episodes` episodes, or whole episodes until `n_transitions` steps.
+
+    Episode k resets with `episode_seed(seed, stream, k)`, so results do not depend on wall-clock order.
+    `epsilon(progress)` (progress in [0, 1) at the episode's start) is the chance, per step, that the action is
+    replaced by a uniform one: the perturbation that turns an agent into a replay-buffer stand-in.
+    With `n_transitions`, episodes still running when the target is reached are dropped.
+    """
+    if (n_episodes is None) == (n_transitions is None):
+        raise ValueError("give exactly one of n_episodes and n_transitions")
+    target = n_episodes if n_episodes is not None else n_transitions
+    assert target is not None
+    envs = [make_env(env_id) for _ in range(n_envs if n_episodes is None else min(n_envs, n_episodes))]
+    low, high = envs[0].action_space.low, envs[0].action_space.high
+    rng = np.random.default_rng(episode_seed(seed, f"{stream}/perturb", 0))
+    torch.manual_seed(episode_seed(seed, f"{stream}/torch", 0))  # SB3 samples stochastic actions with torch
+    done: dict[int, Episode] = {}
+    collected = 0  # completed transitions
+    next_episode = 0
+    slots: list[_Slot | None] = [None] * len(envs)
+
+    def launch(i: int) -> None:
+        nonlocal next_episode
+        wanted = next_episode < n_episodes if n_episodes is not None else collected < target
+        if not wanted:
+            slots[i] = None
+            return
+        k, next_episode = next_episode, next_episode + 1
+        obs, _ = envs[i].reset(seed=episode_seed(seed, stream, k))
+        progress = (len(done) / target) if n_episodes is not None else (collected / target)
+        slots[i] = _Slot(episode=k, epsilon=epsilon(progress) if epsilon else 0.0, obs=[obs])
+
+    for i in range(len(envs)):
+        launch(i)
+    unit = "ep" if n_episodes is not None else "step"
+    with tqdm(
+        total=target, desc=desc or f"{env_id} {stream}", unit=unit, leave=False, mininterval=1.0
+    ) as bar:
+        while any(slots):
+            active = [i for i, s in enumerate(slots) if s is not None]
+            obs = np.stack([slots[i].obs[-1] for i in active])  # type: ignore[union-attr]
+            steps = np.array([len(slots[i].action) for i in active])  # type: ignore[union-attr]
+            actions = np.clip(np.asarray(policy(obs, steps), dtype=np.float64), low, high)
+            for row, i in enumerate(active):
+                slot = slots[i]
+                assert slot is not None
+                action = actions[row]
+                if slot.epsilon > 0 and rng.random() < slot.epsilon:
+                    action = rng.uniform(low, high)
+                next_obs, reward, terminated, truncated, _ = envs[i].step(action)
+                slot.obs.append(next_obs)
+                slot.action.append(action)
+                slot.reward.append(float(reward))
+                if terminated or truncated:
+                    done[slot.episode] = Episode(
+                        obs=np.asarray(slot.obs),
+                        action=np.asarray(slot.action),
+                        reward=np.asarray(slot.reward),
+                        terminated=bool(terminated),
+                        truncated=bool(truncated),
+                    )
+                    collected += len(slot.action)
+                    bar.update(1 if n_episodes is not None else len(slot.action))
+                    launch(i)
+            if n_transitions is not None and collected >= target:
+                break
+    for env in envs:
+        env.close()
+    return [done[k] for k in sorted(done)]

@@ -1,0 +1,41 @@
+"""Shared fixtures: a single-threaded torch, the agents folder (skipping where it is absent), tiny configs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from rail.config import DemosConfig, TrainConfig, ZooConfig
+
+REPO = Path(__file__).resolve().parents[1]
+AGENTS_DIR = Path(os.environ.get("RAIL_AGENTS_DIR", REPO.parent / "shared" / "agents"))
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _single_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture
+def agents_dir() -> Path:
+    if not (AGENTS_DIR / "tqc").is_dir():
+        pytest.skip(
+            f"needs the pretrained agents folder {AGENTS_DIR} (../shared/agents; set RAIL_AGENTS_DIR)"
+        )
+    return AGENTS_DIR
+
+
+def tiny_demos(**overrides: object) -> DemosConfig:
+    """A recipe small enough for a test: a few hundred transitions per tier."""
+    base = dict(
+        seed=0,
+        n_envs=4,
+        expert_episodes=2,
+        supplementary_transitions={"medium-expert": 400, "medium": 200, "medium-replay": 200, "random": 200},
+        zoo=ZooConfig(probe_episodes=1),
+        train=TrainConfig(total_steps=400, learning_starts=100, checkpoints=2, eval_episodes=1),
+    )
+    return DemosConfig(**{**base, **overrides})  # type: ignore[arg-type]

@@ -1,0 +1,120 @@
+"""`rail demos` as users and DVC call it: bad input stops cleanly, good input writes every file."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rail.cli import main
+from tests.conftest import REPO
+from tests.test_imports import write_d4rl, write_minari
+
+TINY_TRAIN = """
+envs: [Hopper-v5]
+demos:
+  source: train
+  n_envs: 2
+  expert_episodes: 1
+  supplementary_transitions: {medium: 100, random: 100}
+  train: {total_steps: 200, learning_starts: 100, checkpoints: 2, eval_episodes: 1}
+"""
+
+
+def run_cli(tmp_path: Path, params: str, env: str = "Hopper-v5") -> int:
+    path = tmp_path / "params.yaml"
+    path.write_text(params)
+    return main(["--params", str(path), "demos", "--env", env, "--out", str(tmp_path / "demos")])
+
+
+def test_help_lists_the_stages(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as code:
+        main(["--help"])
+    assert code.value.code == 0
+    assert "demos" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("params", "env", "message"),
+    [
+        ("envs: [Hopper-v5]\ndemos: {n_envs: -1}\n", "Hopper-v5", "field 'demos.n_envs': must be >= 1"),
+        ("envs: [Hopper-v5]\n", "Humanoid-v5", "unknown env 'Humanoid-v5'"),
+        (
+            "envs: [Hopper-v5]\ndemos: {source: zoo, zoo: {agents_dir: /nonexistent/agents}}\n",
+            "Hopper-v5",
+            "field 'demos.zoo.agents_dir': folder /nonexistent/agents not found",
+        ),
+        ("envs: [Hopper-v5]\ndemos: {source: d4rl}\n", "Hopper-v5", "field 'demos.imports.Hopper-v5.expert'"),
+        (
+            "envs: [Hopper-v5]\ndemos: {source: d4rl, imports: {Hopper-v5: {expert: /nonexistent.hdf5}}}\n",
+            "Hopper-v5",
+            "/nonexistent.hdf5: file not found",
+        ),
+    ],
+)
+def test_bad_input_exits_non_zero_with_one_message_and_no_output(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], params: str, env: str, message: str
+) -> None:
+    assert run_cli(tmp_path, params, env) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "demos" / env).exists()
+    assert (
+        not any(p.name.endswith(".tmp") for p in (tmp_path / "demos").glob(".*"))
+        if (tmp_path / "demos").exists()
+        else True
+    )
+
+
+def test_dataset_that_does_not_fit_the_env_leaves_the_previous_output_intact(tmp_path: Path) -> None:
+    write_d4rl(tmp_path / "ok.hdf5", [5, 5], ends=["terminal", "timeout"], next_obs=True)
+    ok = f"envs: [Hopper-v5]\ndemos: {{source: d4rl, imports: {{Hopper-v5: {{expert: {tmp_path / 'ok.hdf5'}}}}}}}\n"
+    assert run_cli(tmp_path, ok) == 0
+    before = (tmp_path / "demos" / "Hopper-v5" / "expert.parquet").read_bytes()
+    write_d4rl(tmp_path / "walker.hdf5", [5], ends=["timeout"], next_obs=True, obs_dim=17)
+    assert run_cli(tmp_path, ok.replace("ok.hdf5", "walker.hdf5")) == 2
+    assert (tmp_path / "demos" / "Hopper-v5" / "expert.parquet").read_bytes() == before
+    assert sorted(p.name for p in (tmp_path / "demos").iterdir()) == ["Hopper-v5"]
+
+
+def test_import_sources_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write_minari(tmp_path / "expert-v0", [10, 12], reward=2.0)
+    write_minari(tmp_path / "random-v0", [3, 4, 5])
+    params = (
+        f"envs: [Hopper-v5]\ndemos: {{source: minari, imports: {{Hopper-v5: "
+        f"{{expert: {tmp_path / 'expert-v0'}, random: {tmp_path / 'random-v0'}}}}}}}\n"
+    )
+    assert run_cli(tmp_path, params) == 0
+    summary = json.loads((tmp_path / "demos" / "Hopper-v5" / "summary.json").read_text())
+    assert summary["source"] == "minari" and summary["tiers"]["expert"]["transitions"] == 22
+    assert (
+        summary["tiers"]["random"]["dataset_score"] == 0
+        and summary["tiers"]["expert"]["dataset_score"] == 100
+    )
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("demos Hopper-v5: minari")
+
+
+def test_dvc_repro_runs_the_demos_stage(tmp_path: Path) -> None:
+    """The real pipeline file, on a tiny recipe, in a scratch repository."""
+    work = tmp_path / "repo"
+    work.mkdir()
+    for name in ("dvc.yaml", "rail"):
+        (shutil.copytree if (REPO / name).is_dir() else shutil.copy)(REPO / name, work / name)
+    (work / "params.yaml").write_text(TINY_TRAIN)
+    env = {
+        **os.environ,
+        "DVC_NO_ANALYTICS": "1",
+        "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+    }
+    for cmd in (["git", "init", "-q"], ["dvc", "init", "-q"], ["dvc", "repro", "-q"], ["dvc", "status"]):
+        done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr + done.stdout
+    assert "up to date" in done.stdout
+    assert (work / "data" / "demos" / "Hopper-v5" / "random.parquet").is_file()
+    lock = (work / "dvc.lock").read_text()
+    assert "demos@Hopper-v5" in lock and "data/demos/Hopper-v5" in lock

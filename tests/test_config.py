@@ -1,0 +1,54 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rail.config import Params, load_params
+from rail.errors import RailError
+from tests.conftest import REPO
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "params.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_shipped_params_load_and_match_the_documented_defaults() -> None:
+    params = load_params(REPO / "params.yaml")
+    assert params == Params()
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("envs: [Hopper-v5]\ndemos: {n_envs: two}\n", "field 'demos.n_envs': expected int, got 'two'"),
+        ("envs: [Hopper-v5]\ndemos: {seeds: 1}\n", "unknown field 'demos.seeds'"),
+        ("envs: [Hopper-v5]\ndemos: {source: hub}\n", "field 'demos.source': 'hub' is not one of"),
+        ("envs: [Pong-v5]\n", "field 'envs': unknown env 'Pong-v5'"),
+        (
+            "envs: [Hopper-v5]\ndemos: {supplementary_transitions: {expert-ish: 5}}\n",
+            "field 'demos.supplementary_transitions.expert-ish': unknown tier",
+        ),
+        (
+            "envs: [Hopper-v5]\ndemos: {train: {total_steps: 10, learning_starts: 20}}\n",
+            "field 'demos.train.learning_starts': must be in [0, total_steps)",
+        ),
+        ("envs: [Hopper-v5]\ndemos: {deterministic: 1}\n", "field 'demos.deterministic': expected bool"),
+        ("envs: Hopper-v5\n", "field 'envs': expected list"),
+        ("envs: [Hopper-v5\n", "not valid YAML"),
+        ("- 1\n- 2\n", "expected a mapping"),
+    ],
+)
+def test_bad_params_name_the_file_and_the_field(tmp_path: Path, text: str, expected: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(RailError) as err:
+        load_params(path)
+    assert str(path) in str(err.value)
+    assert expected in str(err.value)
+
+
+def test_missing_params_file_says_where_to_run(tmp_path: Path) -> None:
+    with pytest.raises(RailError, match="file not found"):
+        load_params(tmp_path / "nope.yaml")

@@ -1,0 +1,83 @@
+"""The zoo source with the real pretrained agents (skipped where ../shared/agents is absent)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rail.config import ZooConfig
+from rail.data.rollout import rollout
+from rail.data.zoo import choose_roles, find_agents, load_agent
+from rail.envs import d4rl_score
+from rail.errors import RailError
+from rail.stages.demos import run_demos
+from tests.conftest import tiny_demos
+
+
+def test_tqc_hopper_agent_is_an_expert(agents_dir: Path) -> None:
+    agent = load_agent(find_agents(agents_dir, "Hopper-v5")["tqc"], "Hopper-v5")
+    episodes = rollout(
+        "Hopper-v5", agent.policy(deterministic=False), seed=0, stream="test", n_episodes=2, n_envs=2
+    )
+    returns = np.array([e.reward.sum() for e in episodes])
+    assert returns.mean() > 2800, returns  # D4RL's expert reference is 3234
+    assert d4rl_score("Hopper-v5", returns.mean()) > 85
+
+
+def test_time_feature_and_ant_padding_agents_act(agents_dir: Path) -> None:
+    walker = load_agent(find_agents(agents_dir, "Walker2d-v5")["ppo"], "Walker2d-v5")
+    ant = load_agent(find_agents(agents_dir, "Ant-v5")["ars"], "Ant-v5")
+    assert walker.time_feature and walker.pad == 0
+    assert ant.pad == 84 and not ant.time_feature
+    episodes = rollout(
+        "Ant-v5", ant.policy(deterministic=True), seed=0, stream="test", n_episodes=1, n_envs=1
+    )
+    assert episodes[0].reward.sum() > 1500  # ARS Ant scores ~2300 with the zero-padded contact forces
+
+
+def test_zoo_source_writes_every_tier(agents_dir: Path, tmp_path: Path) -> None:
+    cfg = tiny_demos(source="zoo", zoo=ZooConfig(agents_dir=str(agents_dir), probe_episodes=1, expert="tqc"))
+    summary = run_demos(cfg, "Hopper-v5", tmp_path)
+    tiers = summary["tiers"]
+    assert list(tiers) == ["expert", "medium-expert", "medium", "medium-replay", "random"]
+    assert tiers["expert"]["episodes"] == 2
+    assert tiers["expert"]["d4rl_score"] > 70 > tiers["medium"]["d4rl_score"] > tiers["random"]["d4rl_score"]
+    assert summary["roles"]["expert"] == "tqc" and summary["roles"]["medium"] != "tqc"
+    for tier in tiers:
+        assert (tmp_path / "Hopper-v5" / f"{tier}.parquet").is_file()
+
+
+def test_wrong_agents_folders(tmp_path: Path, agents_dir: Path) -> None:
+    cfg = ZooConfig(agents_dir=str(tmp_path / "absent"))
+    with pytest.raises(RailError, match=r"field 'demos\.zoo\.agents_dir': folder .*absent not found"):
+        choose_roles(cfg, "Hopper-v5", seed=0, deterministic=False, n_envs=1)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RailError, match="has no agent for Hopper-v5"):
+        choose_roles(
+            ZooConfig(agents_dir=str(tmp_path / "empty")), "Hopper-v5", seed=0, deterministic=False, n_envs=1
+        )
+    with pytest.raises(RailError, match=r"field 'demos\.zoo\.expert': no sac agent for Hopper-v5"):
+        choose_roles(
+            ZooConfig(agents_dir=str(agents_dir), expert="sac"),
+            "Hopper-v5",
+            seed=0,
+            deterministic=False,
+            n_envs=1,
+        )
+    broken = tmp_path / "broken" / "tqc" / "Hopper-v3_1"
+    broken.mkdir(parents=True)
+    (broken / "Hopper-v3.zip").write_bytes(b"not a zip")
+    with pytest.raises(RailError, match=r"Hopper-v3\.zip: cannot load as an SB3 tqc agent"):
+        load_agent(broken / "Hopper-v3.zip", "Hopper-v5")
+
+
+def test_agent_for_another_env_is_refused(agents_dir: Path, tmp_path: Path) -> None:
+    """A Walker2d agent filed under Hopper's name: its network does not fit Hopper's observation."""
+    fake = tmp_path / "tqc" / "Hopper-v3_1"
+    fake.mkdir(parents=True)
+    shutil.copy(agents_dir / "tqc" / "Walker2d-v3_1" / "Walker2d-v3.zip", fake / "Hopper-v3.zip")
+    with pytest.raises(RailError, match="cannot load as an SB3 tqc agent for Hopper-v5"):
+        load_agent(fake / "Hopper-v3.zip", "Hopper-v5")
