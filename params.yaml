@@ -1,5 +1,6 @@
 # Every stage reads its own group. Each [decision] of SPEC.md is a named field.
 envs: [Hopper-v5]   # the envs every stage's matrix runs over: Hopper-v5, HalfCheetah-v5, Walker2d-v5, Ant-v5
+seeds: [0, 1, 2]    # models per method, trained together as one stacked model
 
 demos:
   source: auto          # auto (zoo where zoo.agents_dir has agents for the env, else train) | zoo | train | minari | d4rl
@@ -16,10 +17,50 @@ demos:
     agents_dir: ../shared/agents   # an rl-baselines3-zoo folder; referenced, never copied
     expert: auto        # auto = the agent with the best measured return, or an algo name (tqc, ppo, a2c, ars, ...)
     medium: auto        # auto = the agent whose return is nearest 1/3 of the expert's (D4RL's definition)
-    probe_episodes: 2   # episodes per agent to measure its return
+    probe_episodes: 5   # episodes per agent; roles use the median return (robust to one fall)
   train:
     total_steps: 100000     # SAC steps; about 60 steps/s on one core here
     learning_starts: 10000
     checkpoints: 10
     eval_episodes: 3
   imports: {}           # source minari / d4rl: {ENV: {TIER: path}}, e.g. {Hopper-v5: {expert: data/raw/hopper-expert.hdf5}}
+
+density:
+  holdout_fraction: 0.2     # whole episodes per tier held out for measurement; models train on the rest
+  components: [8]           # GMM K (full covariance, z-scored states); several values = lowest BIC wins
+  reg_covar: 1.0e-4
+  max_fit_states: 50000     # GMMs are fit on a seeded subsample
+  helper_steps: 10000       # BC updates of each helper policy
+  helper_log_std_min: -5.0  # [decision] floor of the helpers' log std (eta saturation, SPEC pitfalls)
+  inclusion_alpha: 0.5      # [decision] P_X(s) = min(1, F_X(log p_X(s)) / alpha)
+  seed: 0
+
+discriminator:
+  methods: [rail, iswbc]
+  steps: 20000
+  batch_size: 64
+  lr: 5.0e-4
+  hidden: [256, 256, 256]
+  clip: 0.01                # d clipped to [0.01, 0.99]
+  lambda_warm_steps: 10000  # lambda(t) = 1 up to here, then 1/(1 + ln(t - 9999))
+  supp_weight: one          # [decision] c in L_disc: one (ISWBC form) | density_ratio (p_S/p_E, clipped)
+  supp_weight_max: 10.0
+  iswbc_grad_penalty: 1.0
+  log_every: 500
+
+policy:
+  methods: [bc-expert, bc-all, iswbc, rail]   # NAME-WEIGHTING adds an ablation row, e.g. rail-multiply
+  weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample
+  steps: 30000
+  batch_size: 64
+  lr: 5.0e-4
+  hidden: [256, 256, 256, 256, 256]
+  log_std_min: -5.0
+  log_std_max: 2.0
+  log_every: 1000
+
+evaluate:
+  sigmas: [0.0, 0.05, 0.1, 0.2]
+  noise_spaces: [std, raw]  # [decision] std: N(0, (sigma*std_i)^2), the default report; raw: N(0, sigma^2)
+  episodes: 10              # per seed and cell
+  seed: 1000                # evaluation episodes and noise draws, the same for every method

@@ -10,16 +10,51 @@ from pathlib import Path
 from rail.errors import RailError
 
 
-def _demos(args: argparse.Namespace) -> None:
-    from rail.config import load_params
-    from rail.envs import check_env_id
+def _demos(args: argparse.Namespace) -> str:
     from rail.stages.demos import run_demos, summary_line
 
+    summary = run_demos(_params(args).demos, args.env, Path(args.out))
+    return summary_line(summary, Path(args.out) / args.env)
+
+
+def _density(args: argparse.Namespace) -> str:
+    from rail.stages.density import run_density
+
+    return run_density(_params(args), args.env)
+
+
+def _discriminator(args: argparse.Namespace) -> str:
+    from rail.stages.discriminator import run_discriminator
+
+    return run_discriminator(_params(args), args.env, args.method)
+
+
+def _policy(args: argparse.Namespace) -> str:
+    from rail.stages.policy import run_policy
+
+    return run_policy(_params(args), args.env, args.method)
+
+
+def _evaluate(args: argparse.Namespace) -> str:
+    from rail.stages.evaluate import run_evaluate
+
+    return run_evaluate(_params(args), args.env, args.method)
+
+
+def _report(args: argparse.Namespace) -> str:
+    from rail.stages.report import run_report
+
+    return run_report(_params(args))
+
+
+def _params(args: argparse.Namespace):
+    from rail.config import load_params
+    from rail.envs import check_env_id
+
     params = load_params(args.params)
-    check_env_id(args.env)
-    out_root = Path(args.out)
-    summary = run_demos(params.demos, args.env, out_root)
-    print(summary_line(summary, out_root / args.env))
+    if getattr(args, "env", None) is not None:
+        check_env_id(args.env)
+    return params
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,10 +65,37 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--params", default="params.yaml", help="parameters file (default: params.yaml)")
     stages = parser.add_subparsers(title="stages", dest="stage", required=True, metavar="STAGE")
-    demos = stages.add_parser("demos", help="expert and supplementary demonstration datasets for one env")
-    demos.add_argument("--env", required=True, help="gymnasium env id, e.g. Hopper-v5")
+
+    def stage(
+        name: str, run, text: str, *, env: bool = True, method: str | None = None
+    ) -> argparse.ArgumentParser:
+        sub = stages.add_parser(name, help=text, description=text)
+        if env:
+            sub.add_argument("--env", required=True, help="gymnasium env id, e.g. Hopper-v5")
+        if method:
+            sub.add_argument("--method", required=True, help=method)
+        sub.set_defaults(run=run)
+        return sub
+
+    demos = stage("demos", _demos, "expert and supplementary demonstration datasets for one env")
     demos.add_argument("--out", default="data/demos", help="output root; the env's folder is written inside")
-    demos.set_defaults(run=_demos)
+    stage(
+        "density", _density, "GMM state densities, helper policies, density-ratio target and inclusion tables"
+    )
+    stage("discriminator", _discriminator, "the discriminator of one weighted method", method="rail or iswbc")
+    stage(
+        "policy",
+        _policy,
+        "the policies of one offline method, seeds stacked",
+        method="bc-expert, bc-all, iswbc or rail (NAME-WEIGHTING for an ablation row, e.g. rail-multiply)",
+    )
+    stage(
+        "evaluate",
+        _evaluate,
+        "one method's policies in the noisy env, every sigma and noise space",
+        method="a method of policy.methods",
+    )
+    stage("report", _report, "metrics/offline*.json and reports/offline.md from every evaluation", env=False)
     return parser
 
 
@@ -41,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser().parse_args(argv)
     try:
-        args.run(args)
+        print(args.run(args), flush=True)
     except RailError as exc:
         print(f"rail {args.stage}: error: {exc}", file=sys.stderr)
         return 2

@@ -30,7 +30,7 @@ class ZooConfig:
     agents_dir: str = "../shared/agents"  # the zoo folder; referenced, never copied into the repo
     expert: str = "auto"  # algo whose agent is the expert; auto = the best measured return
     medium: str = "auto"  # algo of the medium agent; auto = return nearest 1/3 of the expert's (D4RL)
-    probe_episodes: int = 2  # episodes per agent to measure its return when choosing roles
+    probe_episodes: int = 5  # episodes per agent; roles are chosen by the median return
 
     def __post_init__(self) -> None:
         _check(self.probe_episodes >= 1, "probe_episodes", "must be >= 1")
@@ -94,16 +94,139 @@ class DemosConfig:
 
 
 @dataclass(frozen=True)
+class DensityConfig:
+    """The `density` stage: z-score statistics, GMM state densities, helper policies, inclusion tables."""
+
+    holdout_fraction: float = 0.2  # episodes per tier held out for measurement (CDF tables, accuracies)
+    components: list[int] = field(default_factory=lambda: [8])  # GMM K; several = the lowest BIC wins
+    reg_covar: float = 1e-4  # added to GMM covariance diagonals (z-scored units)
+    max_fit_states: int = 50_000  # GMMs are fit on a seeded subsample of at most this many states
+    helper_steps: int = 10_000  # BC updates of each helper policy π̃_E, π̃_S
+    helper_log_std_min: float = -5.0  # [decision] floor of the helpers' log σ (SPEC pitfall: η̂ saturation)
+    inclusion_alpha: float = 0.5  # [decision] P_X(s) = min(1, F_X(log p_X(s)) / α)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(0 < self.holdout_fraction < 1, "holdout_fraction", "must be in (0, 1)")
+        _check(len(self.components) > 0 and min(self.components) >= 1, "components", "must list K >= 1")
+        _check(self.reg_covar > 0, "reg_covar", "must be > 0")
+        _check(self.max_fit_states >= 100, "max_fit_states", "must be >= 100")
+        _check(self.helper_steps >= 1, "helper_steps", "must be >= 1")
+        _check(0 < self.inclusion_alpha <= 1, "inclusion_alpha", "must be in (0, 1]")
+
+
+DISC_METHODS = ("rail", "iswbc")
+
+
+@dataclass(frozen=True)
+class DiscriminatorConfig:
+    """The `discriminator` stage: d_φ for each weighted method, one per seed."""
+
+    methods: list[str] = field(default_factory=lambda: list(DISC_METHODS))
+    steps: int = 20_000
+    batch_size: int = 64
+    lr: float = 5e-4
+    hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
+    clip: float = 0.01  # d is clipped to [clip, 1 - clip]
+    lambda_warm_steps: int = 10_000  # λ(t) = 1 up to here, then 1/(1 + ln(t - warm + 1))
+    supp_weight: Literal["one", "density_ratio"] = "one"  # [decision] c in L_disc: 1 (ISWBC form) or p_S/p_E
+    supp_weight_max: float = 10.0  # clip of c = p_S/p_E
+    iswbc_grad_penalty: float = 1.0  # ISWBC's gradient-penalty coefficient
+    log_every: int = 500
+
+    def __post_init__(self) -> None:
+        for m in self.methods:
+            _check(
+                m in DISC_METHODS, "methods", f"unknown method {m!r}; expected one of {list(DISC_METHODS)}"
+            )
+        _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
+        _check(0 < self.clip < 0.5, "clip", "must be in (0, 0.5)")
+
+
+POLICY_METHODS = ("bc-expert", "bc-all", "iswbc", "rail")
+WEIGHTINGS = ("multiply", "normalize", "sample")
+
+
+def split_method(method: str) -> tuple[str, str | None]:
+    """`rail-multiply` -> ("rail", "multiply"); a plain name uses the configured weighting."""
+    for weighting in WEIGHTINGS:
+        if method.endswith(f"-{weighting}"):
+            return method[: -len(weighting) - 1], weighting
+    return method, None
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The `policy` stage: every method trained on the same data and budget, seeds stacked."""
+
+    methods: list[str] = field(
+        default_factory=lambda: list(POLICY_METHODS)
+    )  # `NAME-WEIGHTING` = ablation row
+    weighting: Literal["multiply", "normalize", "sample"] = "sample"  # [decision] how w enters weighted BC
+    steps: int = 30_000
+    batch_size: int = 64
+    lr: float = 5e-4
+    hidden: list[int] = field(default_factory=lambda: [256] * 5)
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+    log_every: int = 1000
+
+    def __post_init__(self) -> None:
+        for m in self.methods:
+            base, weighting = split_method(m)
+            _check(
+                base in POLICY_METHODS,
+                "methods",
+                f"unknown method {m!r}; expected one of {list(POLICY_METHODS)}",
+            )
+            _check(
+                weighting is None or weighting in WEIGHTINGS,
+                "methods",
+                f"unknown weighting in {m!r}; expected one of {list(WEIGHTINGS)}",
+            )
+        _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """The `evaluate` stage: every method x sigma x seed, in both noise spaces, with fixed evaluation seeds."""
+
+    sigmas: list[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])
+    noise_spaces: list[str] = field(default_factory=lambda: ["std", "raw"])  # the first is the default report
+    episodes: int = 10  # per seed and cell
+    seed: int = 1000  # evaluation episodes and noise are seeded from this, the same for every method
+
+    def __post_init__(self) -> None:
+        _check(all(s >= 0 for s in self.sigmas), "sigmas", "must be >= 0")
+        _check(
+            len(self.noise_spaces) > 0 and set(self.noise_spaces) <= {"std", "raw"},
+            "noise_spaces",
+            "must list std and/or raw",
+        )
+        _check(self.episodes >= 1, "episodes", "must be >= 1")
+
+
+@dataclass(frozen=True)
 class Params:
     """The whole of `params.yaml`."""
 
     envs: list[str] = field(default_factory=lambda: ["Hopper-v5"])  # the envs every stage's matrix runs over
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])  # models per method, trained stacked
     demos: DemosConfig = field(default_factory=DemosConfig)
+    density: DensityConfig = field(default_factory=DensityConfig)
+    discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
     def __post_init__(self) -> None:
         _check(len(self.envs) > 0, "envs", "must list at least one env")
         for env_id in self.envs:
             _check(env_id in ENV_IDS, "envs", f"unknown env {env_id!r}; expected one of {list(ENV_IDS)}")
+        _check(
+            len(self.seeds) > 0 and len(set(self.seeds)) == len(self.seeds),
+            "seeds",
+            "must list distinct seeds",
+        )
 
 
 class _FieldError(ValueError):

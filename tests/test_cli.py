@@ -9,20 +9,26 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rail.cli import main
 from tests.conftest import REPO
 from tests.test_imports import write_d4rl, write_minari
 
-TINY_TRAIN = """
+TINY_PIPELINE = """
 envs: [Hopper-v5]
+seeds: [0, 1]
 demos:
   source: train
-  n_envs: 2
-  expert_episodes: 1
-  supplementary_transitions: {medium: 100, random: 100}
+  n_envs: 4
+  expert_episodes: 6
+  supplementary_transitions: {medium: 300, random: 300}
   train: {total_steps: 200, learning_starts: 100, checkpoints: 2, eval_episodes: 1}
+density: {helper_steps: 50, components: [1, 2]}
+discriminator: {methods: [rail, iswbc], steps: 60, log_every: 20}
+policy: {steps: 50, methods: [bc-expert, bc-all, iswbc, rail, rail-multiply]}
+evaluate: {episodes: 1, sigmas: [0.0, 0.1], noise_spaces: [std, raw]}
 """
 
 
@@ -99,13 +105,13 @@ def test_import_sources_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("demos Hopper-v5: minari")
 
 
-def test_dvc_repro_runs_the_demos_stage(tmp_path: Path) -> None:
-    """The real pipeline file, on a tiny recipe, in a scratch repository."""
+def test_dvc_repro_runs_the_whole_pipeline(tmp_path: Path) -> None:
+    """The real pipeline file, on a tiny recipe, in a scratch repository: every stage, then nothing to redo."""
     work = tmp_path / "repo"
     work.mkdir()
     for name in ("dvc.yaml", "rail"):
         (shutil.copytree if (REPO / name).is_dir() else shutil.copy)(REPO / name, work / name)
-    (work / "params.yaml").write_text(TINY_TRAIN)
+    (work / "params.yaml").write_text(TINY_PIPELINE)
     env = {
         **os.environ,
         "DVC_NO_ANALYTICS": "1",
@@ -117,4 +123,26 @@ def test_dvc_repro_runs_the_demos_stage(tmp_path: Path) -> None:
     assert "up to date" in done.stdout
     assert (work / "data" / "demos" / "Hopper-v5" / "random.parquet").is_file()
     lock = (work / "dvc.lock").read_text()
-    assert "demos@Hopper-v5" in lock and "data/demos/Hopper-v5" in lock
+    for stage in (
+        "demos@Hopper-v5",
+        "density@Hopper-v5",
+        "discriminator@Hopper-v5-rail",
+        "policy@Hopper-v5-rail-multiply",
+        "evaluate@Hopper-v5-iswbc",
+        "report",
+    ):
+        assert stage in lock
+    metrics = json.loads((work / "metrics" / "offline.json").read_text())
+    cell = metrics["Hopper-v5"]["rail"]["sigma=0.1"]
+    assert cell["n_seeds"] == 2 and cell["n_episodes"] == 1 and np.isfinite(cell["score_mean"])
+    assert set(json.loads((work / "metrics" / "offline_raw.json").read_text())["Hopper-v5"]) == {
+        "bc-expert",
+        "bc-all",
+        "iswbc",
+        "rail",
+        "rail-multiply",
+    }
+    report = (work / "reports" / "offline.md").read_text()
+    assert "RAIL (paper)" in report and "| Hopper-v5 | 0.1 |" in report
+    log = (work / "metrics" / "discriminator" / "Hopper-v5" / "rail.tsv").read_text().splitlines()
+    assert log[0].split("\t")[:3] == ["step", "lambda", "L_disc"] and len(log) == 4

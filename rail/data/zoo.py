@@ -207,7 +207,7 @@ def choose_roles(
             n_envs=n_envs,
             desc=f"{env_id} probe {algo}",
         )
-        returns[algo] = float(np.mean([e.reward.sum() for e in episodes]))
+        returns[algo] = float(np.median([e.reward.sum() for e in episodes]))  # robust to a fall
     expert = cfg.expert if cfg.expert != "auto" else max(returns, key=returns.__getitem__)
     others = [a for a in returns if a != expert] or [expert]
     medium = (

@@ -1,0 +1,66 @@
+"""Evaluating stacked policies in the noisy env: every seed plays the same seeded episodes, acting with μ(s)."""
+
+from __future__ import annotations
+
+import numpy as np
+from tqdm import tqdm
+
+from rail.envs import NoiseSpace, ObservationNoise, episode_seed, make_env
+from rail.models.mlp import numpy_forward
+from rail.models.nets import GaussianPolicy
+
+
+class NumpyPolicy:
+    """μ(s) of every stacked model in numpy float32: far cheaper per step than torch on small batches."""
+
+    def __init__(self, policy: GaussianPolicy) -> None:
+        self.layers = policy.net.numpy_layers()
+        self.mean = policy.z.mean.numpy()
+        self.std = policy.z.std.numpy()
+        self.act_dim = policy.act_dim
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """obs (N, B, obs_dim) -> action means (N, B, act_dim)."""
+        z = ((obs - self.mean) / self.std).astype(np.float32)
+        return numpy_forward(self.layers, z)[..., : self.act_dim]
+
+
+def evaluate_policy(
+    policy: GaussianPolicy,
+    env_id: str,
+    *,
+    sigma: float,
+    space: NoiseSpace,
+    obs_std: np.ndarray,
+    episodes: int,
+    seed: int,
+    desc: str = "",
+) -> np.ndarray:
+    """Episode returns (N seeds, episodes). Episode e starts from the same state and sees the same noise draws
+    for every seed, method and σ (common random numbers), so differences come from the policies."""
+    act = NumpyPolicy(policy)
+    n = policy.net.n_models
+    envs = [
+        [
+            ObservationNoise(make_env(env_id), sigma=sigma, space=space, obs_std=obs_std)
+            for _ in range(episodes)
+        ]
+        for _ in range(n)
+    ]
+    low, high = envs[0][0].action_space.low, envs[0][0].action_space.high
+    obs = np.zeros((n, episodes, len(obs_std)), dtype=np.float64)
+    for k in range(n):
+        for e in range(episodes):
+            obs[k, e], _ = envs[k][e].reset(seed=episode_seed(seed, "evaluate", e))
+    returns = np.zeros((n, episodes))
+    alive = np.ones((n, episodes), dtype=bool)
+    with tqdm(total=n * episodes, desc=desc, unit="ep", leave=False, mininterval=2.0) as bar:
+        while alive.any():
+            actions = np.clip(act(obs), low, high)
+            for k, e in zip(*np.nonzero(alive), strict=True):
+                obs[k, e], reward, terminated, truncated, _ = envs[k][e].step(actions[k, e])
+                returns[k, e] += reward
+                if terminated or truncated:
+                    alive[k, e] = False
+                    bar.update(1)
+    return returns

@@ -1,0 +1,153 @@
+"""The policy and discriminator networks (the paper's appendix), seeds stacked, states z-scored inside.
+
+Saved models hold their constructor arguments beside their weights and are rebuilt from them.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rail.errors import RailError
+from rail.io import atomic_path
+from rail.models.mlp import StackedMLP
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+class _ZScore(nn.Module):
+    def __init__(self, mean: np.ndarray, std: np.ndarray) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
+        self.register_buffer("std", torch.as_tensor(np.asarray(std, np.float32)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.mean) / self.std
+
+
+class GaussianPolicy(nn.Module):
+    """π(a|s) = N(μ(s), diag σ(s)²): an MLP outputs μ and log σ (clamped); evaluation acts with μ."""
+
+    def __init__(
+        self,
+        *,
+        n_models: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: list[int],
+        seeds: list[int],
+        obs_mean: np.ndarray,
+        obs_std: np.ndarray,
+        log_std_min: float,
+        log_std_max: float,
+    ) -> None:
+        super().__init__()
+        self.kwargs = dict(
+            n_models=n_models,
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            hidden=list(hidden),
+            seeds=list(seeds),
+            obs_mean=np.asarray(obs_mean).tolist(),
+            obs_std=np.asarray(obs_std).tolist(),
+            log_std_min=log_std_min,
+            log_std_max=log_std_max,
+        )
+        self.z = _ZScore(obs_mean, obs_std)
+        self.net = StackedMLP(n_models, [obs_dim, *hidden, 2 * act_dim], seeds)
+        self.act_dim, self.log_std_min, self.log_std_max = act_dim, log_std_min, log_std_max
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (N, B, obs_dim) -> mean, log_std, each (N, B, act_dim)."""
+        out = self.net(self.z(obs))
+        mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """log π(a|s), (N, B)."""
+        mean, log_std = self(obs)
+        return gaussian_log_prob(action, mean, log_std)
+
+
+def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    return (-0.5 * ((action - mean) / log_std.exp()) ** 2 - log_std - 0.5 * LOG_2PI).sum(-1)
+
+
+class Discriminator(nn.Module):
+    """d(s, a) in [clip, 1 − clip]: an MLP on concat(z(s), a) with a sigmoid output."""
+
+    def __init__(
+        self,
+        *,
+        n_models: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: list[int],
+        seeds: list[int],
+        obs_mean: np.ndarray,
+        obs_std: np.ndarray,
+        clip: float,
+    ) -> None:
+        super().__init__()
+        self.kwargs = dict(
+            n_models=n_models,
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            hidden=list(hidden),
+            seeds=list(seeds),
+            obs_mean=np.asarray(obs_mean).tolist(),
+            obs_std=np.asarray(obs_std).tolist(),
+            clip=clip,
+        )
+        self.z = _ZScore(obs_mean, obs_std)
+        self.net = StackedMLP(n_models, [obs_dim + act_dim, *hidden, 1], seeds)
+        self.clip = clip
+
+    def logit(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([self.z(obs), action], dim=-1)).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """d(s, a), (N, B), clipped to [clip, 1 − clip]."""
+        return torch.sigmoid(self.logit(obs, action)).clamp(self.clip, 1 - self.clip)
+
+
+def save_model(
+    path: Path, model: GaussianPolicy | Discriminator, extra: dict[str, Any] | None = None
+) -> None:
+    payload = {
+        "class": type(model).__name__,
+        "kwargs": model.kwargs,
+        "state": model.state_dict(),
+        "extra": extra or {},
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def load_model(path: Path, *, obs_dim: int | None = None, act_dim: int | None = None) -> Any:
+    """Rebuild a saved network; when dims are given they must match (they come from the dataset in use)."""
+    try:
+        payload = torch.load(path, weights_only=True)
+    except FileNotFoundError:
+        raise RailError(f"{path}: model file not found (run `dvc repro` to build it)") from None
+    except Exception as exc:
+        raise RailError(f"{path}: not a rail model file ({type(exc).__name__}: {exc})") from None
+    classes = {"GaussianPolicy": GaussianPolicy, "Discriminator": Discriminator}
+    kwargs = payload["kwargs"]
+    for name, want in (("obs_dim", obs_dim), ("act_dim", act_dim)):
+        if want is not None and kwargs[name] != want:
+            raise RailError(
+                f"{path}: field '{name}' is {kwargs[name]}, the dataset in use has {want} "
+                "(rebuild the model from this dataset: `dvc repro`)"
+            )
+    model = classes[payload["class"]](
+        **{**kwargs, "obs_mean": np.array(kwargs["obs_mean"]), "obs_std": np.array(kwargs["obs_std"])}
+    )
+    model.load_state_dict(payload["state"])
+    model.extra = payload["extra"]
+    return model

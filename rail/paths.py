@@ -1,0 +1,27 @@
+"""Where each stage reads and writes, relative to the repository root (the layout dvc.yaml declares)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DATA = Path("data")
+
+
+def demos_dir(env_id: str) -> Path:
+    return DATA / "demos" / env_id
+
+
+def density_dir(env_id: str) -> Path:
+    return DATA / "density" / env_id
+
+
+def discriminator_dir(env_id: str, method: str) -> Path:
+    return DATA / "discriminator" / env_id / method
+
+
+def policy_dir(env_id: str, method: str) -> Path:
+    return DATA / "policy" / env_id / method
+
+
+def evaluation_file(env_id: str, method: str) -> Path:
+    return DATA / "evaluation" / env_id / f"{method}.json"

@@ -1,0 +1,59 @@
+"""`rail evaluate`: one method's policies x σ x noise space, fixed evaluation seeds; returns to JSON."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from rail.config import Params
+from rail.envs import d4rl_score
+from rail.errors import RailError
+from rail.evaluation import evaluate_policy
+from rail.io import atomic_path
+from rail.methods.density import DensityModel
+from rail.models.nets import load_model
+from rail.paths import density_dir, evaluation_file, policy_dir
+
+
+def run_evaluate(params: Params, env_id: str, method: str) -> str:
+    start = time.monotonic()
+    cfg = params.evaluate
+    density = DensityModel.load(density_dir(env_id) / "density.npz")
+    path = policy_dir(env_id, method) / "model.pt"
+    policy = load_model(path, obs_dim=len(density.obs_std))
+    if policy.extra.get("fingerprint") != density.fingerprint:
+        raise RailError(
+            f"{path}: trained on other demonstrations than the density model (stale); rerun `dvc repro`"
+        )
+    results: dict[str, dict[str, dict[str, list]]] = {}
+    for space in cfg.noise_spaces:
+        results[space] = {}
+        for sigma in cfg.sigmas:
+            returns = evaluate_policy(
+                policy,
+                env_id,
+                sigma=sigma,
+                space=space,
+                obs_std=density.obs_std,  # type: ignore[arg-type]
+                episodes=cfg.episodes,
+                seed=cfg.seed,
+                desc=f"{method} {space} σ={sigma}",
+            )
+            results[space][f"sigma={sigma}"] = {
+                "returns": returns.round(3).tolist(),
+                "scores": np.round(d4rl_score(env_id, returns), 3).tolist(),
+            }
+    out = evaluation_file(env_id, method)
+    with atomic_path(out) as tmp:
+        tmp.write_text(
+            json.dumps({"env_id": env_id, "method": method, "seeds": list(params.seeds), "results": results})
+            + "\n"
+        )
+    first = results[cfg.noise_spaces[0]]
+    cells = " ".join(f"{k.split('=')[1]}:{np.mean(v['scores']):.0f}" for k, v in first.items())
+    return (
+        f"evaluate {env_id} {method}: D4RL score ({cfg.noise_spaces[0]} noise, σ:score) {cells} | "
+        f"{time.monotonic() - start:.0f} s -> {out}"
+    )

@@ -1,0 +1,111 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from sklearn.mixture import GaussianMixture
+
+from rail.errors import RailError
+from rail.models.density import GMMDensity, InclusionTable, fit_gmm, zscore_stats
+from rail.models.mlp import StackedMLP, numpy_forward
+from rail.models.nets import GaussianPolicy, load_model, save_model
+
+
+def test_a_seed_gives_the_same_model_in_any_stack() -> None:
+    x = torch.randn(1, 5, 4)
+    alone = StackedMLP(1, [4, 16, 2], seeds=[7])
+    stacked = StackedMLP(3, [4, 16, 2], seeds=[1, 7, 9])
+    torch.testing.assert_close(alone(x)[0], stacked(x.expand(3, -1, -1))[1])
+    assert not torch.allclose(stacked(x.expand(3, -1, -1))[0], stacked(x.expand(3, -1, -1))[1])
+
+
+def test_numpy_forward_matches_torch() -> None:
+    net = StackedMLP(2, [4, 32, 32, 3], seeds=[0, 1])
+    x = np.random.default_rng(0).normal(size=(2, 6, 4)).astype(np.float32)
+    np.testing.assert_allclose(
+        numpy_forward(net.numpy_layers(), x), net(torch.as_tensor(x)).detach().numpy(), rtol=1e-5, atol=1e-5
+    )
+
+
+def test_gaussian_log_prob_by_hand() -> None:
+    policy = GaussianPolicy(
+        n_models=1,
+        obs_dim=2,
+        act_dim=1,
+        hidden=[4],
+        seeds=[0],
+        obs_mean=np.zeros(2),
+        obs_std=np.ones(2),
+        log_std_min=-5,
+        log_std_max=2,
+    )
+    with torch.no_grad():
+        for w in policy.net.weights:
+            w.zero_()
+        policy.net.biases[-1].copy_(torch.tensor([[[0.5, np.log(2.0)]]]))  # mean 0.5, std 2
+    lp = policy.log_prob(torch.zeros(1, 1, 2), torch.tensor([[[1.5]]]))
+    expected = -0.5 * (1.0 / 2) ** 2 - np.log(2.0) - 0.5 * np.log(2 * np.pi)
+    assert float(lp) == pytest.approx(expected, rel=1e-6)
+
+
+def test_saved_models_are_rebuilt_and_dims_are_checked(tmp_path) -> None:
+    policy = GaussianPolicy(
+        n_models=2,
+        obs_dim=3,
+        act_dim=2,
+        hidden=[8],
+        seeds=[0, 1],
+        obs_mean=np.ones(3),
+        obs_std=np.full(3, 2.0),
+        log_std_min=-5,
+        log_std_max=2,
+    )
+    save_model(tmp_path / "p.pt", policy, {"method": "x"})
+    back = load_model(tmp_path / "p.pt", obs_dim=3)
+    obs = torch.randn(2, 4, 3)
+    torch.testing.assert_close(back(obs)[0], policy(obs)[0])
+    assert back.extra == {"method": "x"}
+    with pytest.raises(RailError, match="field 'obs_dim' is 3, the dataset in use has 11"):
+        load_model(tmp_path / "p.pt", obs_dim=11)
+    (tmp_path / "bad.pt").write_bytes(b"junk")
+    with pytest.raises(RailError, match="not a rail model file"):
+        load_model(tmp_path / "bad.pt")
+
+
+def test_gmm_log_density_equals_scikit_learn() -> None:
+    rng = np.random.default_rng(0)
+    z = np.concatenate([rng.normal(size=(500, 3)), rng.normal(3, 0.5, size=(500, 3))])
+    gmm = GaussianMixture(2, covariance_type="full", random_state=0).fit(z)
+    ours = GMMDensity(np.log(gmm.weights_), gmm.means_, gmm.precisions_cholesky_)
+    np.testing.assert_allclose(ours.log_density(z[:50]), gmm.score_samples(z[:50]), rtol=1e-10, atol=1e-10)
+
+
+def test_bic_picks_the_true_number_of_components() -> None:
+    rng = np.random.default_rng(1)
+    z = np.concatenate([rng.normal(-4, 1, (800, 2)), rng.normal(4, 1, (800, 2))])
+    _, report = fit_gmm(z, components=[1, 2, 6], seed=0, reg_covar=1e-6, name="test")
+    assert report["components"] == 2 and set(report["bic"]) == {1, 2, 6}
+
+
+def test_degenerate_gmm_fit_is_a_clear_error() -> None:
+    z = np.zeros((50, 3))
+    with pytest.raises(RailError, match="raise 'density.reg_covar'"):
+        fit_gmm(z, components=[2], seed=0, reg_covar=0.0, name="flat states")
+
+
+def test_inclusion_probability_on_a_known_distribution() -> None:
+    """For X ~ N(0, 1) scored by its own density, P(s) = min(1, F(log p(s)) / α)."""
+    rng = np.random.default_rng(2)
+    held_out = rng.normal(size=20_000)
+    log_p = -0.5 * held_out**2
+    table = InclusionTable(np.sort(log_p), alpha=0.5)
+    probs = table.probability(-0.5 * np.array([0.0, 0.6745, 1.6449, 2.5758, 10.0]) ** 2)
+    # |s| = 0 is the most typical state; |s| = 0.6745 is the median log-density (F = 0.5 -> P = 1);
+    # |s| = 1.645 has F = 0.1 -> P = 0.2; |s| = 2.576 has F = 0.01 -> 0.02; far outside: 0
+    np.testing.assert_allclose(probs, [1.0, 1.0, 0.2, 0.02, 0.0], atol=0.01)
+
+
+def test_zscore_keeps_constant_dimensions_finite() -> None:
+    obs = np.stack([np.arange(5.0), np.full(5, 3.0)], axis=1)
+    mean, std = zscore_stats(obs)
+    assert std[1] == 1.0 and mean[1] == 3.0 and std[0] == pytest.approx(np.arange(5.0).std())
