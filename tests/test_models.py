@@ -89,7 +89,7 @@ def test_bic_picks_the_true_number_of_components() -> None:
 
 def test_degenerate_gmm_fit_is_a_clear_error() -> None:
     z = np.zeros((50, 3))
-    with pytest.raises(RailError, match="raise 'density.reg_covar'"):
+    with pytest.raises(RailError, match=r"raise 'density\.reg_covar'"):
         fit_gmm(z, components=[2], seed=0, reg_covar=0.0, name="flat states")
 
 
