@@ -35,8 +35,8 @@ class IndexSampler:
         self.n_models, self.n_rows, self.generator = n_models, n_rows, generator
         self.cdf = None
         if weights is not None:
-            cdf = np.cumsum(np.asarray(weights, np.float64), axis=1)
-            self.cdf = torch.as_tensor(cdf / cdf[:, -1:], dtype=torch.float64)
+            cdf = np.cumsum(np.ascontiguousarray(weights, np.float64), axis=1)
+            self.cdf = torch.as_tensor(np.ascontiguousarray(cdf / cdf[:, -1:]))
 
     def __call__(self, batch: int) -> torch.Tensor:
         if self.cdf is None:
@@ -61,7 +61,7 @@ def train_bc(
         raise ValueError(f"weights must be ({n}, {len(obs)}), got {weights.shape}")
     generator = torch.Generator().manual_seed(seed)
     obs_t, act_t = torch.as_tensor(obs), torch.as_tensor(action)
-    w_t = torch.as_tensor(weights, dtype=torch.float32) if weights is not None else None
+    w_t = torch.as_tensor(np.ascontiguousarray(weights, np.float32)) if weights is not None else None
     sample = IndexSampler(n, len(obs), weights if settings.weighting == "sample" else None, generator)
     optimiser = torch.optim.Adam(policy.parameters(), lr=settings.lr, fused=True)
     rows = torch.arange(n)[:, None]

@@ -94,12 +94,17 @@ def train_discriminator(
     for step in tqdm(range(1, settings.steps + 1), desc=desc, unit="step", leave=False, mininterval=2.0):
         oe, ae, _ = draw(expert)
         os_, as_, c = draw(supp)
-        l_disc = disc_loss(disc(oe, ae), disc(os_, as_), c)
+        parts = [(oe, ae), (os_, as_)]
+        if settings.regularise:
+            oo, ao, eta = draw(all_rows)
+            parts.append((oo, ao))
+        # one forward pass over every part of the minibatch: one larger matmul per layer is cheaper than three
+        d = disc(torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)).split(b, dim=1)
+        l_disc = disc_loss(d[0], d[1], c)
         loss = l_disc
         lam = reg_lambda(step, settings.lambda_warm_steps) if settings.regularise else 0.0
         if settings.regularise:
-            oo, ao, eta = draw(all_rows)
-            l_reg = reg_loss(disc(oo, ao), eta)
+            l_reg = reg_loss(d[2], eta)
             loss = loss + lam * l_reg
             sums["L_reg"] += l_reg.detach()
         if settings.grad_penalty > 0:

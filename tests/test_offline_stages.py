@@ -1,0 +1,118 @@
+"""Offline stages on a tiny synthetic D_O: stale or missing upstream outputs and NaN losses stop cleanly."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rail.config import DensityConfig, DiscriminatorConfig, Params, PolicyConfig
+from rail.data.dataset import Transitions, describe, write_dataset
+from rail.data.rollout import rollout, uniform_policy
+from rail.errors import RailError
+from rail.methods.bc import BCSettings, train_bc
+from rail.models.nets import GaussianPolicy
+from rail.stages.density import run_density
+from rail.stages.discriminator import run_discriminator
+from rail.stages.policy import run_policy
+
+
+def write_tier(folder: Path, tier: str, seed: int, episodes: int) -> None:
+    rng = np.random.default_rng(seed)
+    data = Transitions.from_episodes(
+        rollout(
+            "Hopper-v5",
+            uniform_policy(-np.ones(3), np.ones(3), rng),
+            seed=seed,
+            stream=tier,
+            n_episodes=episodes,
+            n_envs=4,
+        )
+    )
+    info = describe(
+        data,
+        env_id="Hopper-v5",
+        tier=tier,
+        obs_names=[f"o{i}" for i in range(11)],
+        action_names=["a", "b", "c"],
+        source={"kind": "test"},
+        seed=seed,
+    )
+    write_dataset(folder, data, info)
+
+
+@pytest.fixture
+def repo(tmp_path: Path) -> Path:
+    """A working directory with tiny demos for Hopper-v5."""
+    folder = tmp_path / "data" / "demos" / "Hopper-v5"
+    write_tier(folder, "expert", 0, 10)
+    write_tier(folder, "random", 1, 20)
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    yield tmp_path
+    os.chdir(cwd)
+
+
+def tiny_params() -> Params:
+    return Params(
+        seeds=[0, 1],
+        density=DensityConfig(helper_steps=20, components=[1]),
+        discriminator=DiscriminatorConfig(steps=20, log_every=10),
+        policy=PolicyConfig(steps=10),
+    )
+
+
+def test_stages_refuse_missing_and_stale_upstream_outputs(repo: Path) -> None:
+    params = tiny_params()
+    with pytest.raises(RailError, match=r"density\.npz: not found; run the density stage first"):
+        run_discriminator(params, "Hopper-v5", "rail")
+    assert "density Hopper-v5" in run_density(params, "Hopper-v5")
+    with pytest.raises(RailError, match=r"weights\.npz: not found; run the discriminator stage first"):
+        run_policy(params, "Hopper-v5", "rail")
+    run_discriminator(params, "Hopper-v5", "rail")
+    assert "policy Hopper-v5 rail" in run_policy(params, "Hopper-v5", "rail")
+    with pytest.raises(RailError, match="params.yaml field 'seeds' lists 3"):
+        run_policy(Params(seeds=[0, 1, 2], policy=PolicyConfig(steps=10)), "Hopper-v5", "rail")
+    write_tier(repo / "data" / "demos" / "Hopper-v5", "random", 2, 20)  # the demos changed under the models
+    with pytest.raises(RailError, match="stale"):
+        run_discriminator(params, "Hopper-v5", "rail")
+    with pytest.raises(RailError, match="stale"):
+        run_policy(params, "Hopper-v5", "bc-expert")
+
+
+def test_missing_demos_point_to_the_demos_stage(tmp_path: Path) -> None:
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        with pytest.raises(RailError, match="run the demos stage first"):
+            run_density(tiny_params(), "Hopper-v5")
+    finally:
+        os.chdir(cwd)
+
+
+def test_a_nan_loss_stops_training_instead_of_saving_a_nan_policy() -> None:
+    policy = GaussianPolicy(
+        n_models=1,
+        obs_dim=2,
+        act_dim=1,
+        hidden=[8],
+        seeds=[0],
+        obs_mean=np.zeros(2),
+        obs_std=np.ones(2),
+        log_std_min=-5,
+        log_std_max=2,
+    )
+    obs = np.ones((10, 2), np.float32)
+    action = np.full((10, 1), np.nan, np.float32)
+    with pytest.raises(RailError, match="BC loss became NaN/inf by step 5"):
+        train_bc(
+            policy,
+            obs,
+            action,
+            weights=None,
+            settings=BCSettings(steps=5, batch_size=4, lr=1e-3, weighting="sample", log_every=5),
+            seed=0,
+            desc="test",
+        )
