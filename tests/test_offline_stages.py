@@ -73,7 +73,7 @@ def test_stages_refuse_missing_and_stale_upstream_outputs(repo: Path) -> None:
         run_policy(params, "Hopper-v5", "rail")
     run_discriminator(params, "Hopper-v5", "rail")
     assert "policy Hopper-v5 rail" in run_policy(params, "Hopper-v5", "rail")
-    with pytest.raises(RailError, match="params.yaml field 'seeds' lists 3"):
+    with pytest.raises(RailError, match=r"params\.yaml field 'seeds' lists 3"):
         run_policy(Params(seeds=[0, 1, 2], policy=PolicyConfig(steps=10)), "Hopper-v5", "rail")
     write_tier(repo / "data" / "demos" / "Hopper-v5", "random", 2, 20)  # the demos changed under the models
     with pytest.raises(RailError, match="stale"):
