@@ -19,7 +19,7 @@ demos:
     medium: auto        # auto = the agent whose return is nearest 1/3 of the expert's (D4RL's definition)
     probe_episodes: 5   # episodes per agent; roles use the median return (robust to one fall)
   train:
-    total_steps: 100000     # SAC steps; about 60 steps/s on one core here
+    total_steps: 50000      # SAC steps; about 60 steps/s on one core here (~14 min)
     learning_starts: 10000
     checkpoints: 10
     eval_episodes: 3
@@ -49,7 +49,7 @@ discriminator:
   log_every: 500
 
 policy:
-  methods: [bc-expert, bc-all, iswbc, rail]   # NAME-WEIGHTING adds an ablation row, e.g. rail-multiply
+  methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-normalize]   # NAME-WEIGHTING: rail with another weighting
   weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample
   steps: 30000
   batch_size: 64

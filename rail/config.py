@@ -40,7 +40,7 @@ class ZooConfig:
 class TrainConfig:
     """The self-contained D4RL recipe: an SB3 SAC expert trained here, with checkpoints."""
 
-    total_steps: int = 100_000  # SAC environment steps (about 60/s on one core here)
+    total_steps: int = 50_000  # SAC environment steps (about 60/s on one core here)
     learning_starts: int = 10_000  # uniform-random steps before learning (they open the replay buffer)
     checkpoints: int = 10  # evenly spaced policy snapshots; medium is chosen among them
     eval_episodes: int = 3  # episodes to measure each checkpoint's return

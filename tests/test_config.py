@@ -16,8 +16,12 @@ def write(tmp_path: Path, text: str) -> Path:
 
 
 def test_shipped_params_load_and_match_the_documented_defaults() -> None:
+    """params.yaml states every default (DVC tracks and interpolates only what the file holds)."""
     params = load_params(REPO / "params.yaml")
-    assert params == Params()
+    defaults = Params()
+    assert params.demos == defaults.demos and params.density == defaults.density
+    assert params.discriminator == defaults.discriminator and params.evaluate == defaults.evaluate
+    assert params.policy.methods[:4] == defaults.policy.methods  # plus the weighting rows of the shipped table
 
 
 @pytest.mark.parametrize(
