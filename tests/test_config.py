@@ -21,7 +21,9 @@ def test_shipped_params_load_and_match_the_documented_defaults() -> None:
     defaults = Params()
     assert params.demos == defaults.demos and params.density == defaults.density
     assert params.discriminator == defaults.discriminator and params.evaluate == defaults.evaluate
-    assert params.policy.methods[:4] == defaults.policy.methods  # plus the weighting rows of the shipped table
+    assert (
+        params.policy.methods[:4] == defaults.policy.methods
+    )  # plus the weighting rows of the shipped table
 
 
 @pytest.mark.parametrize(

@@ -121,8 +121,17 @@ def test_a_nan_loss_stops_training_instead_of_saving_a_nan_policy() -> None:
 def test_evaluation_gives_every_seed_the_same_episodes() -> None:
     from rail.evaluation import evaluate_policy
 
-    policy = GaussianPolicy(n_models=3, obs_dim=11, act_dim=3, hidden=[16], seeds=[5, 5, 6], obs_mean=np.zeros(11),
-                            obs_std=np.ones(11), log_std_min=-5, log_std_max=2)
+    policy = GaussianPolicy(
+        n_models=3,
+        obs_dim=11,
+        act_dim=3,
+        hidden=[16],
+        seeds=[5, 5, 6],
+        obs_mean=np.zeros(11),
+        obs_std=np.ones(11),
+        log_std_min=-5,
+        log_std_max=2,
+    )
     kw = dict(space="std", obs_std=np.ones(11), episodes=2, seed=0)
     returns = evaluate_policy(policy, "Hopper-v5", sigma=0.1, **kw)
     assert returns.shape == (3, 2)

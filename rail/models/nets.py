@@ -20,6 +20,15 @@ from rail.models.mlp import StackedMLP
 LOG_2PI = math.log(2 * math.pi)
 
 
+def _saved_kwargs(arguments: dict[str, Any]) -> dict[str, Any]:
+    """A constructor's keyword arguments as plain lists and numbers, saved with the weights."""
+    return {
+        k: np.asarray(v).tolist() if isinstance(v, (np.ndarray, list)) else v
+        for k, v in arguments.items()
+        if k not in ("self", "__class__")
+    }
+
+
 class _ZScore(nn.Module):
     def __init__(self, mean: np.ndarray, std: np.ndarray) -> None:
         super().__init__()
@@ -47,17 +56,7 @@ class GaussianPolicy(nn.Module):
         log_std_max: float,
     ) -> None:
         super().__init__()
-        self.kwargs = dict(
-            n_models=n_models,
-            obs_dim=obs_dim,
-            act_dim=act_dim,
-            hidden=list(hidden),
-            seeds=list(seeds),
-            obs_mean=np.asarray(obs_mean).tolist(),
-            obs_std=np.asarray(obs_std).tolist(),
-            log_std_min=log_std_min,
-            log_std_max=log_std_max,
-        )
+        self.kwargs = _saved_kwargs(locals())
         self.z = _ZScore(obs_mean, obs_std)
         self.net = StackedMLP(n_models, [obs_dim, *hidden, 2 * act_dim], seeds)
         self.act_dim, self.log_std_min, self.log_std_max = act_dim, log_std_min, log_std_max
@@ -94,16 +93,7 @@ class Discriminator(nn.Module):
         clip: float,
     ) -> None:
         super().__init__()
-        self.kwargs = dict(
-            n_models=n_models,
-            obs_dim=obs_dim,
-            act_dim=act_dim,
-            hidden=list(hidden),
-            seeds=list(seeds),
-            obs_mean=np.asarray(obs_mean).tolist(),
-            obs_std=np.asarray(obs_std).tolist(),
-            clip=clip,
-        )
+        self.kwargs = _saved_kwargs(locals())
         self.z = _ZScore(obs_mean, obs_std)
         self.net = StackedMLP(n_models, [obs_dim + act_dim, *hidden, 1], seeds)
         self.clip = clip
