@@ -5,10 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from rail.config import DemosConfig, TrainConfig, ZooConfig
+from rail.models.nets import GaussianPolicy
 
 REPO = Path(__file__).resolve().parents[1]
 AGENTS_DIR = Path(os.environ.get("RAIL_AGENTS_DIR", REPO.parent / "shared" / "agents"))
@@ -39,3 +41,20 @@ def tiny_demos(**overrides: object) -> DemosConfig:
         train=TrainConfig(total_steps=400, learning_starts=100, checkpoints=2, eval_episodes=1),
     )
     return DemosConfig(**{**base, **overrides})  # type: ignore[arg-type]
+
+
+def small_policy(
+    obs_dim: int, act_dim: int, hidden: int, seeds: list[int], **z: np.ndarray
+) -> GaussianPolicy:
+    """A small Gaussian policy; states z-scored by `obs_mean`/`obs_std` if given, else left as they are."""
+    return GaussianPolicy(
+        n_models=len(seeds),
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        hidden=[hidden],
+        seeds=seeds,
+        obs_mean=z.get("obs_mean", np.zeros(obs_dim)),
+        obs_std=z.get("obs_std", np.ones(obs_dim)),
+        log_std_min=-5,
+        log_std_max=2,
+    )

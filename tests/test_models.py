@@ -8,7 +8,8 @@ from sklearn.mixture import GaussianMixture
 from rail.errors import RailError
 from rail.models.density import GMMDensity, InclusionTable, fit_gmm, zscore_stats
 from rail.models.mlp import StackedMLP, numpy_forward
-from rail.models.nets import GaussianPolicy, load_model, save_model
+from rail.models.nets import load_model, save_model
+from tests.conftest import small_policy
 
 
 def test_a_seed_gives_the_same_model_in_any_stack() -> None:
@@ -28,17 +29,7 @@ def test_numpy_forward_matches_torch() -> None:
 
 
 def test_gaussian_log_prob_by_hand() -> None:
-    policy = GaussianPolicy(
-        n_models=1,
-        obs_dim=2,
-        act_dim=1,
-        hidden=[4],
-        seeds=[0],
-        obs_mean=np.zeros(2),
-        obs_std=np.ones(2),
-        log_std_min=-5,
-        log_std_max=2,
-    )
+    policy = small_policy(2, 1, 4, [0])
     with torch.no_grad():
         for w in policy.net.weights:
             w.zero_()
@@ -49,17 +40,7 @@ def test_gaussian_log_prob_by_hand() -> None:
 
 
 def test_saved_models_are_rebuilt_and_dims_are_checked(tmp_path) -> None:
-    policy = GaussianPolicy(
-        n_models=2,
-        obs_dim=3,
-        act_dim=2,
-        hidden=[8],
-        seeds=[0, 1],
-        obs_mean=np.ones(3),
-        obs_std=np.full(3, 2.0),
-        log_std_min=-5,
-        log_std_max=2,
-    )
+    policy = small_policy(3, 2, 8, [0, 1], obs_mean=np.ones(3), obs_std=np.full(3, 2.0))
     save_model(tmp_path / "p.pt", policy, {"method": "x"})
     back = load_model(tmp_path / "p.pt", obs_dim=3)
     obs = torch.randn(2, 4, 3)

@@ -13,10 +13,10 @@ from rail.data.dataset import Transitions, describe, write_dataset
 from rail.data.rollout import rollout, uniform_policy
 from rail.errors import RailError
 from rail.methods.bc import BCSettings, train_bc
-from rail.models.nets import GaussianPolicy
 from rail.stages.density import run_density
 from rail.stages.discriminator import run_discriminator
 from rail.stages.policy import run_policy
+from tests.conftest import small_policy
 
 
 def write_tier(folder: Path, tier: str, seed: int, episodes: int) -> None:
@@ -93,17 +93,7 @@ def test_missing_demos_point_to_the_demos_stage(tmp_path: Path) -> None:
 
 
 def test_a_nan_loss_stops_training_instead_of_saving_a_nan_policy() -> None:
-    policy = GaussianPolicy(
-        n_models=1,
-        obs_dim=2,
-        act_dim=1,
-        hidden=[8],
-        seeds=[0],
-        obs_mean=np.zeros(2),
-        obs_std=np.ones(2),
-        log_std_min=-5,
-        log_std_max=2,
-    )
+    policy = small_policy(2, 1, 8, [0])
     obs = np.ones((10, 2), np.float32)
     action = np.full((10, 1), np.nan, np.float32)
     with pytest.raises(RailError, match="BC loss became NaN/inf by step 5"):
@@ -121,17 +111,7 @@ def test_a_nan_loss_stops_training_instead_of_saving_a_nan_policy() -> None:
 def test_evaluation_gives_every_seed_the_same_episodes() -> None:
     from rail.evaluation import evaluate_policy
 
-    policy = GaussianPolicy(
-        n_models=3,
-        obs_dim=11,
-        act_dim=3,
-        hidden=[16],
-        seeds=[5, 5, 6],
-        obs_mean=np.zeros(11),
-        obs_std=np.ones(11),
-        log_std_min=-5,
-        log_std_max=2,
-    )
+    policy = small_policy(11, 3, 16, [5, 5, 6])
     kw = dict(space="std", obs_std=np.ones(11), episodes=2, seed=0)
     returns = evaluate_policy(policy, "Hopper-v5", sigma=0.1, **kw)
     assert returns.shape == (3, 2)
