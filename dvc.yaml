@@ -103,3 +103,66 @@ stages:
     outs:
       - reports/offline.md:
           cache: false
+
+  online:
+    matrix:
+      env: ${envs}
+      method: ${online.methods}
+      sigma: ${online.sigmas}
+      seed: ${online.seeds}
+    cmd: rail online --env ${item.env} --method ${item.method} --sigma ${item.sigma} --seed ${item.seed}
+    deps:
+      - data/demos/${item.env}
+      - data/density/${item.env}
+      - data/discriminator/${item.env}/rail
+      - data/policy/${item.env}/rail
+      - rail/online
+      - rail/models
+      - rail/telemetry
+      - rail/stages/online.py
+    params:
+      - seeds
+      - online
+    outs:
+      - data/online/${item.env}/${item.method}/sigma-${item.sigma}/seed-${item.seed}.json
+      - logs/online/${item.env}/${item.method}/sigma-${item.sigma}/seed-${item.seed}.mcap
+      - logs/online/${item.env}/${item.method}/sigma-${item.sigma}/seed-${item.seed}.rrd
+
+  kappa-sweep:
+    matrix:
+      env: ${envs}
+    cmd: rail kappa-sweep --env ${item.env}
+    deps:
+      - data/demos/${item.env}
+      - data/density/${item.env}
+      - data/discriminator/${item.env}/rail
+      - data/policy/${item.env}/rail
+      - rail/online
+      - rail/models
+      - rail/stages/online.py
+      - rail/stages/kappa_sweep.py
+    params:
+      - seeds
+      - online
+      - kappa_sweep
+    outs:
+      - data/kappa_sweep/${item.env}.json
+      - reports/kappa-sweep-${item.env}.png:
+          cache: false
+
+  online-report:
+    cmd: rail online-report
+    deps:
+      - data/online
+      - data/kappa_sweep
+      - rail/stages/online_report.py
+      - rail/telemetry/plots.py
+    params:
+      - envs
+      - online
+    metrics:
+      - metrics/online.json:
+          cache: false
+    outs:
+      - reports/online.md:
+          cache: false

@@ -64,3 +64,28 @@ evaluate:
   noise_spaces: [std, raw]  # [decision] std: N(0, (sigma*std_i)^2), the default report; raw: N(0, sigma^2)
   episodes: 10              # per seed and cell
   seed: 1000                # evaluation episodes and noise draws, the same for every method
+
+online:
+  methods: [rail, rail-noutm, bc-online, frozen]   # all start from the offline rail policy and discriminator
+  sigmas: [0.1]
+  seeds: [0, 1, 2]          # offline seeds deployed, one run each (must be among 'seeds')
+  noise_space: std
+  episodes: 20              # lifelong: the policy and discriminator carry over between episodes
+  act: sample               # [decision] a ~ pi(.|s); with mu(s) weighted BC would clone its own mean (no signal)
+  kappa_threshold: 0.4      # kappa_TH, the paper's grid-search optimum
+  kappa_combine: mean       # [decision] kappa = mean(P_E, P_S) (the paper) | max
+  n_ds: 20                  # consecutive shifted steps that trigger an update
+  buffer_size: 20000        # [decision] D_X keeps all shifted experience, a FIFO capped here
+  disc_steps: 20            # L_on gradient steps per update
+  policy_steps: 20          # weighted-BC gradient steps per update
+  batch_size: 64
+  lr: 5.0e-4
+  offline_share: 0.5        # [decision] share of D_O in each BC batch, the rest from D_X
+  pool_size: 2048           # D_X rows scored by d per update, resampled in proportion to w
+  seed: 2000                # episode starts and noise draws, the same for every method
+
+kappa_sweep:
+  thresholds: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+  sigma: 0.1
+  seed: 0                   # the offline seed deployed
+  episodes: 5

@@ -1,11 +1,12 @@
 """Run the offline stages for one variant of params.yaml in a scratch folder, reusing the main demos.
 
-    .venv/bin/python benchmarks/ablate.py NAME [--set KEY=VALUE ...] [--from-stage density|discriminator|policy]
+    .venv/bin/python benchmarks/ablate.py NAME [--set KEY=VALUE ...] [--from-stage demos|density|discriminator|policy]
 
 KEY is dotted (e.g. density.helper_log_std_min=-2, policy.methods=[rail,bc-expert]); VALUE is YAML.
 The variant lives in `ablations/NAME/` (ignored by git) with its own params.yaml, `data/` and
-`reports/offline.md`; `data/demos` links to the main one, and with --from-stage the upstream outputs of the
-main pipeline are linked too, so only the stages that the change touches run again.
+`reports/offline.md`; `data/demos` links to the main one (unless --from-stage demos rebuilds it, e.g. for a
+coverage ablation), and with a later --from-stage the upstream outputs of the main pipeline are linked too, so
+only the stages that the change touches run again.
 """
 
 from __future__ import annotations
@@ -19,14 +20,14 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ("density", "discriminator", "policy", "evaluate")
+STAGES = ("demos", "density", "discriminator", "policy", "evaluate")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("name")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--from-stage", choices=STAGES[:3], default="density")
+    parser.add_argument("--from-stage", choices=STAGES[:4], default="density")
     args = parser.parse_args()
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     for item in args.set:
@@ -40,14 +41,14 @@ def main() -> None:
     (work / "data").mkdir(parents=True, exist_ok=True)
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     first = STAGES.index(args.from_stage)
-    for upstream in ("demos", *STAGES[:first]):
+    for upstream in STAGES[:first]:  # from demos: nothing linked, so nothing is written through a link
         link = work / "data" / upstream
         if not link.exists():
             link.symlink_to(ROOT / "data" / upstream)
     rail = [sys.executable, "-m", "rail.cli"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     for env_id in params["envs"]:
-        jobs = [["density", "--env", env_id]]
+        jobs = [["demos", "--env", env_id], ["density", "--env", env_id]]
         jobs += [
             ["discriminator", "--env", env_id, "--method", m] for m in params["discriminator"]["methods"]
         ]

@@ -47,6 +47,36 @@ def _report(args: argparse.Namespace) -> str:
     return run_report(_params(args))
 
 
+def _online(args: argparse.Namespace) -> str:
+    from rail.stages.online import run_online
+
+    return run_online(_params(args), args.env, args.method, args.sigma, args.seed)
+
+
+def _kappa_sweep(args: argparse.Namespace) -> str:
+    from rail.stages.kappa_sweep import run_kappa_sweep
+
+    return run_kappa_sweep(_params(args), args.env)
+
+
+def _online_report(args: argparse.Namespace) -> str:
+    from rail.stages.online_report import run_online_report
+
+    return run_online_report(_params(args))
+
+
+def _audit(args: argparse.Namespace) -> str:
+    from rail.stages.audit import run_audit
+
+    return run_audit(Path(args.path), Path(args.out) if args.out else None)
+
+
+def _replay(args: argparse.Namespace) -> str:
+    from rail.stages.replay import run_replay
+
+    return run_replay(Path(args.mcap), Path(args.out) if args.out else None, view=not args.no_viewer)
+
+
 def _params(args: argparse.Namespace):
     from rail.config import load_params
     from rail.envs import check_env_id
@@ -96,6 +126,30 @@ def build_parser() -> argparse.ArgumentParser:
         method="a method of policy.methods",
     )
     stage("report", _report, "metrics/offline*.json and reports/offline.md from every evaluation", env=False)
+    online = stage(
+        "online",
+        _online,
+        "one lifelong online run with κ detection and updates, logged to MCAP and rerun",
+        method="rail, rail-noutm, bc-online or frozen",
+    )
+    online.add_argument("--sigma", type=float, required=True, help="observation noise sigma")
+    online.add_argument("--seed", type=int, required=True, help="the offline seed to deploy (one of 'seeds')")
+    stage("kappa-sweep", _kappa_sweep, "the grid search of the shift threshold κ_TH (rail online runs)")
+    stage("online-report", _online_report, "metrics/online.json, reports/online.md and curves", env=False)
+    audit = stage(
+        "audit",
+        _audit,
+        "tables of one online run's MCAP, or a comparison of every run in a folder",
+        env=False,
+    )
+    audit.add_argument("path", help="a run's .mcap file, or a folder of them (e.g. logs/online)")
+    audit.add_argument("--out", help="folder for the tables as CSV (default: beside the input)")
+    replay = stage(
+        "replay", _replay, "rebuild a run's .rrd from its MCAP alone, and open the viewer", env=False
+    )
+    replay.add_argument("mcap", help="a run's .mcap file")
+    replay.add_argument("--out", help="the .rrd to write (default: the MCAP path with .replay.rrd)")
+    replay.add_argument("--no-viewer", action="store_true", help="only write the .rrd")
     return parser
 
 

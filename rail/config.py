@@ -206,6 +206,68 @@ class EvaluateConfig:
         _check(self.episodes >= 1, "episodes", "must be >= 1")
 
 
+ONLINE_METHODS = ("rail", "rail-noutm", "bc-online", "frozen")
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """The `online` stage: lifelong deployment of the offline RAIL policy with κ detection and UTM updates."""
+
+    methods: list[str] = field(default_factory=lambda: list(ONLINE_METHODS))
+    sigmas: list[float] = field(default_factory=lambda: [0.1])  # observation noise of the online env
+    seeds: list[int] = field(default_factory=lambda: [0])  # offline seeds deployed (each a separate run)
+    noise_space: Literal["std", "raw"] = "std"
+    episodes: int = 20  # per run; the policy and discriminator carry over between them
+    act: Literal["sample", "mean"] = "sample"  # [decision] sample a ~ π(·|s): weighted BC on μ(s) alone
+    #   would clone the policy's own mean, a fixed point with nothing to learn
+    kappa_threshold: float = 0.4  # κ_TH (the paper's grid-search optimum)
+    kappa_combine: Literal["mean", "max"] = "mean"  # [decision] κ = mean(P_E, P_S) (paper) or max
+    n_ds: int = 20  # N_ds: consecutive shifted steps that trigger an update
+    buffer_size: int = 20_000  # [decision] D_X keeps all shifted experience, a FIFO capped here
+    disc_steps: int = 20  # discriminator gradient steps per update (L_on)
+    policy_steps: int = 20  # weighted-BC gradient steps per update
+    batch_size: int = 64
+    lr: float = 5e-4
+    offline_share: float = 0.5  # [decision] share of D_O in each BC batch (the rest from D_X)
+    pool_size: int = 2048  # D_X rows scored by d per update, resampled ∝ w
+    seed: int = 2000  # episode starts and noise draws, the same for every method
+
+    def __post_init__(self) -> None:
+        for m in self.methods:
+            _check(
+                m in ONLINE_METHODS,
+                "methods",
+                f"unknown method {m!r}; expected one of {list(ONLINE_METHODS)}",
+            )
+        _check(all(s >= 0 for s in self.sigmas) and len(self.sigmas) > 0, "sigmas", "must list sigmas >= 0")
+        _check(len(self.seeds) > 0, "seeds", "must list at least one seed")
+        _check(self.episodes >= 1, "episodes", "must be >= 1")
+        _check(0 <= self.kappa_threshold <= 1, "kappa_threshold", "must be in [0, 1]")
+        _check(self.n_ds >= 1, "n_ds", "must be >= 1")
+        _check(self.buffer_size >= self.n_ds, "buffer_size", "must be >= n_ds")
+        _check(self.disc_steps >= 0 and self.policy_steps >= 0, "disc_steps", "steps must be >= 0")
+        _check(self.batch_size >= 2, "batch_size", "must be >= 2")
+        _check(0 <= self.offline_share < 1, "offline_share", "must be in [0, 1)")
+        _check(self.pool_size >= self.batch_size, "pool_size", "must be >= batch_size")
+
+
+@dataclass(frozen=True)
+class KappaSweepConfig:
+    """The `kappa-sweep` stage: the paper's grid search of κ_TH, rail runs at one σ and seed."""
+
+    thresholds: list[float] = field(default_factory=lambda: [round(0.1 * i, 1) for i in range(11)])
+    sigma: float = 0.1
+    seed: int = 0  # the offline seed deployed
+    episodes: int = 5
+
+    def __post_init__(self) -> None:
+        _check(
+            all(0 <= t <= 1 for t in self.thresholds) and self.thresholds, "thresholds", "must lie in [0, 1]"
+        )
+        _check(self.sigma >= 0, "sigma", "must be >= 0")
+        _check(self.episodes >= 1, "episodes", "must be >= 1")
+
+
 @dataclass(frozen=True)
 class Params:
     """The whole of `params.yaml`."""
@@ -217,6 +279,8 @@ class Params:
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
+    kappa_sweep: KappaSweepConfig = field(default_factory=KappaSweepConfig)
 
     def __post_init__(self) -> None:
         _check(len(self.envs) > 0, "envs", "must list at least one env")
@@ -226,6 +290,17 @@ class Params:
             len(self.seeds) > 0 and len(set(self.seeds)) == len(self.seeds),
             "seeds",
             "must list distinct seeds",
+        )
+        for seed in self.online.seeds:
+            _check(
+                seed in self.seeds,
+                "online.seeds",
+                f"seed {seed} is not one of the offline 'seeds' {self.seeds}",
+            )
+        _check(
+            self.kappa_sweep.seed in self.seeds,
+            "kappa_sweep.seed",
+            f"must be one of the offline 'seeds' {self.seeds}",
         )
 
 

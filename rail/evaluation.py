@@ -6,23 +6,8 @@ import numpy as np
 from tqdm import tqdm
 
 from rail.envs import NoiseSpace, ObservationNoise, episode_seed, make_env
-from rail.models.mlp import numpy_forward
 from rail.models.nets import GaussianPolicy
-
-
-class NumpyPolicy:
-    """μ(s) of every stacked model in numpy float32: far cheaper per step than torch on small batches."""
-
-    def __init__(self, policy: GaussianPolicy) -> None:
-        self.layers = policy.net.numpy_layers()
-        self.mean = policy.z.mean.numpy()
-        self.std = policy.z.std.numpy()
-        self.act_dim = policy.act_dim
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """obs (N, B, obs_dim) -> action means (N, B, act_dim)."""
-        z = ((obs - self.mean) / self.std).astype(np.float32)
-        return numpy_forward(self.layers, z)[..., : self.act_dim]
+from rail.models.numpy_nets import NumpyPolicy
 
 
 def evaluate_policy(

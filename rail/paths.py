@@ -25,3 +25,16 @@ def policy_dir(env_id: str, method: str) -> Path:
 
 def evaluation_file(env_id: str, method: str) -> Path:
     return DATA / "evaluation" / env_id / f"{method}.json"
+
+
+def online_name(method: str, sigma: float, seed: int) -> Path:
+    return Path(method) / f"sigma-{sigma}" / f"seed-{seed}"
+
+
+def online_result(env_id: str, method: str, sigma: float, seed: int) -> Path:
+    return DATA / "online" / env_id / online_name(method, sigma, seed).with_suffix(".json")
+
+
+def online_log(env_id: str, method: str, sigma: float, seed: int, suffix: str) -> Path:
+    """`logs/online/<env>/<method>/sigma-<σ>/seed-<k>.{mcap,rrd}`."""
+    return Path("logs") / "online" / env_id / online_name(method, sigma, seed).with_suffix(suffix)

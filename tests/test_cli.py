@@ -29,6 +29,16 @@ density: {helper_steps: 50, components: [1, 2]}
 discriminator: {methods: [rail, iswbc], steps: 60, log_every: 20}
 policy: {steps: 50, methods: [bc-expert, bc-all, iswbc, rail, rail-multiply]}
 evaluate: {episodes: 1, sigmas: [0.0, 0.1], noise_spaces: [std, raw]}
+online:
+  methods: [rail, rail-noutm, bc-online, frozen]
+  sigmas: [0.1]
+  seeds: [1]
+  episodes: 2
+  n_ds: 5
+  disc_steps: 2
+  policy_steps: 2
+  pool_size: 64
+kappa_sweep: {thresholds: [0.0, 1.0], sigma: 0.1, seed: 1, episodes: 1}
 """
 
 
@@ -130,6 +140,9 @@ def test_dvc_repro_runs_the_whole_pipeline(tmp_path: Path) -> None:
         "policy@Hopper-v5-rail-multiply",
         "evaluate@Hopper-v5-iswbc",
         "report",
+        "online@Hopper-v5-bc-online-0.1-1",
+        "kappa-sweep@Hopper-v5",
+        "online-report",
     ):
         assert stage in lock
     metrics = json.loads((work / "metrics" / "offline.json").read_text())
@@ -146,3 +159,9 @@ def test_dvc_repro_runs_the_whole_pipeline(tmp_path: Path) -> None:
     assert "RAIL (paper)" in report and "| Hopper-v5 | 0.1 |" in report
     log = (work / "metrics" / "discriminator" / "Hopper-v5" / "rail.tsv").read_text().splitlines()
     assert log[0].split("\t")[:3] == ["step", "lambda", "L_disc"] and len(log) == 4
+    online = json.loads((work / "metrics" / "online.json").read_text())["Hopper-v5"]
+    assert set(online["sigma=0.1"]) == {"rail", "rail-noutm", "bc-online", "frozen"}
+    assert online["sigma=0.1"]["frozen"]["updates"] == 0 and len(online["kappa_sweep"]) == 2
+    for suffix in (".mcap", ".rrd"):
+        assert (work / "logs" / "online" / "Hopper-v5" / "rail" / "sigma-0.1" / f"seed-1{suffix}").is_file()
+    assert (work / "reports" / "online-Hopper-v5.png").stat().st_size > 1000

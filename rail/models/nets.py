@@ -141,3 +141,22 @@ def load_model(path: Path, *, obs_dim: int | None = None, act_dim: int | None = 
     model.load_state_dict(payload["state"])
     model.extra = payload["extra"]
     return model
+
+
+def select_model(model: GaussianPolicy | Discriminator, k: int) -> Any:
+    """Model k of a stack, as a stack of one (the online phase deploys one seed at a time)."""
+    kwargs = model.kwargs
+    one = type(model)(
+        **{
+            **kwargs,
+            "n_models": 1,
+            "seeds": [kwargs["seeds"][k]],
+            "obs_mean": np.array(kwargs["obs_mean"]),
+            "obs_std": np.array(kwargs["obs_std"]),
+        }
+    )
+    with torch.no_grad():
+        for dst, src in zip(one.net.parameters(), model.net.parameters(), strict=True):
+            dst.copy_(src[k : k + 1])
+    one.extra = getattr(model, "extra", {})
+    return one

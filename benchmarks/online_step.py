@@ -1,0 +1,118 @@
+"""Per-step cost of an online run, in µs: env.step, policy (μ, σ and the sampled action), d(s, a), κ, MCAP, rerun.
+
+    .venv/bin/python benchmarks/online_step.py [--env Hopper-v5] [--steps 5000]
+
+Uses the pipeline's density model and offline RAIL policy (run `make run` first). Each part is timed over the
+same recorded steps; MCAP and rerun write to a temporary folder. Updates are excluded (they are reported by
+`rail online` and `rail audit` separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rail.config import load_params
+from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
+from rail.online.run import COLUMNS, choose_action
+from rail.stages.online import Run, prepare
+from rail.telemetry.mcap_log import McapRunWriter
+from rail.telemetry.rerun_log import RerunRunWriter
+from rail.telemetry.robot import RobotModel
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--sigma", type=float, default=0.1)
+    args = parser.parse_args()
+    params = load_params()
+    spec, metadata = prepare(params, Run(args.env, "frozen", args.sigma, params.seeds[0], 0.4, 1))
+    actor, critic = NumpyPolicy(spec.policy), NumpyDiscriminator(spec.disc)
+    env, rng = spec.env, np.random.default_rng(0)
+    low, high = env.action_space.low, env.action_space.high
+    timings = {k: 0.0 for k in ("env.step", "policy", "d(s, a)", "κ", "MCAP", "rerun")}
+    records = []
+    obs, info = env.reset(seed=0)
+    clock = time.perf_counter
+    for t in range(args.steps):
+        t0 = clock()
+        action = choose_action(actor, obs, rng, "sample", low, high)
+        t1 = clock()
+        t2 = clock()
+        kappa, p_e, p_s = spec.scorer(obs)
+        t3 = clock()
+        shifted, _ = spec.utm.step(kappa)
+        qpos = env.unwrapped.data.qpos.copy()  # type: ignore[attr-defined]
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        t4 = clock()
+        timings["policy"] += t1 - t0
+        timings["d(s, a)"] += t2 - t1
+        timings["κ"] += t3 - t2
+        timings["env.step"] += t4 - t3
+        records.append(
+            {
+                "episode": 0,
+                "step": t,
+                "global_step": t,
+                "sim_time": t * 0.008,
+                "true_obs": info["true_obs"],
+                "obs": obs,
+                "qpos": qpos,
+                "action": action,
+                "reward": reward,
+                "kappa": kappa,
+                "p_expert": p_e,
+                "p_supp": p_s,
+                "shifted": shifted,
+                "shift_count": spec.utm.count,
+            }
+        )
+        obs = next_obs
+        if terminated or truncated:
+            obs, info = env.reset(seed=t)
+    t0 = clock()
+    for start in range(0, len(records), 1000):  # d is scored in blocks (between updates; here 1000 steps)
+        block = records[start : start + 1000]
+        d = critic(np.array([r["obs"] for r in block]), np.array([r["action"] for r in block]))
+        for r, value in zip(block, d, strict=True):
+            r["d"] = float(value)
+    timings["d(s, a)"] = clock() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        with (Path(tmp) / "run.mcap").open("wb") as fh:
+            writer = McapRunWriter(fh, metadata)
+            t0 = clock()
+            for i, r in enumerate(records):
+                writer.write("/rail/step", r, i * 8_000_000)
+            writer.close()
+            timings["MCAP"] = clock() - t0
+        rerun = RerunRunWriter(
+            Path(tmp) / "run.rrd",
+            RobotModel(env.unwrapped.model),  # type: ignore[attr-defined]
+            threshold=0.4,
+            recording_id="bench",
+        )
+        columns = {k: np.asarray([r[k] for r in records]) for k in COLUMNS}
+        t0 = clock()
+        for start in range(0, len(records), 1000):  # one block per 1000-step episode
+            rerun.log_episode(0, {k: v[start : start + 1000] for k, v in columns.items()}, [])
+        rerun.close()
+        timings["rerun"] = clock() - t0
+    per_step = {k: 1e6 * v / args.steps for k, v in timings.items()}
+    overhead = sum(v for k, v in per_step.items() if k != "env.step")
+    print(f"{args.env}, {args.steps} steps, µs per step:")
+    for k, v in per_step.items():
+        print(f"  {k:10s} {v:7.1f}")
+    print(
+        f"  overhead (all but env.step) {overhead:.1f} µs = {overhead / per_step['env.step']:.2f}× env.step "
+        "(goal ≤ 0.5×)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Inference copies of the networks in numpy float32: far cheaper than torch per call on small batches
+(≈35 µs for the 5×256 policy on one observation, against 115–165 µs in torch)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rail.models.mlp import numpy_forward
+from rail.models.nets import Discriminator, GaussianPolicy
+
+
+class NumpyPolicy:
+    """μ(s) and log σ(s) of every stacked model; `one` is the single-model, single-observation path."""
+
+    def __init__(self, policy: GaussianPolicy) -> None:
+        self.layers = policy.net.numpy_layers()
+        self.mean = policy.z.mean.numpy()
+        self.std = policy.z.std.numpy()
+        self.act_dim = policy.act_dim
+        self.log_std_min, self.log_std_max = policy.log_std_min, policy.log_std_max
+        self.layers_2d = _fold_zscore(self.layers, self.mean, self.std)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """obs (N, B, obs_dim) -> action means (N, B, act_dim)."""
+        z = ((obs - self.mean) / self.std).astype(np.float32)
+        return numpy_forward(self.layers, z)[..., : self.act_dim]
+
+    def one(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(μ, log σ) of model 0 for one observation (obs_dim,)."""
+        out = _forward_2d(self.layers_2d, obs.astype(np.float32))
+        log_std = np.minimum(np.maximum(out[self.act_dim :], self.log_std_min), self.log_std_max)
+        return out[: self.act_dim], log_std
+
+
+class NumpyDiscriminator:
+    """d(s, a) of model 0 on a block of rows, clipped like the torch module."""
+
+    def __init__(self, disc: Discriminator) -> None:
+        act_dim = disc.net.sizes[0] - len(disc.z.mean)
+        # the action passes through unscaled: mean 0, std 1 on its inputs
+        mean = np.concatenate([disc.z.mean.numpy(), np.zeros(act_dim, np.float32)])
+        std = np.concatenate([disc.z.std.numpy(), np.ones(act_dim, np.float32)])
+        self.layers_2d = _fold_zscore(disc.net.numpy_layers(), mean, std)
+        self.clip = disc.clip
+
+    def __call__(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """d(s, a) for rows obs (T, obs_dim), action (T, act_dim): (T,) float64."""
+        x = np.concatenate([obs, action], axis=1).astype(np.float32)
+        logit = _forward_2d(self.layers_2d, x)[:, 0].astype(np.float64)
+        return np.clip(1.0 / (1.0 + np.exp(-logit)), self.clip, 1.0 - self.clip)
+
+
+def _fold_zscore(
+    layers: list[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, std: np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Model 0's layers as 2-D arrays with (x − mean)/std folded into the first: W/std, b − (mean/std)·W."""
+    (w, b), *rest = [(w[0], b[0, 0]) for w, b in layers]
+    w_folded = (w / std[:, None]).astype(np.float32)
+    b_folded = (b - (mean / std) @ w).astype(np.float32)
+    return [(w_folded, b_folded), *rest]
+
+
+def _forward_2d(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """x (in,) or (T, in) through 2-D layers."""
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < last:
+            np.maximum(x, 0.0, out=x)
+    return x

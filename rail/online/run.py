@@ -1,0 +1,166 @@
+"""One lifelong online run: deploy a policy in the noisy env for several episodes, score every state with κ,
+let update-time management decide when to update, and record every step.
+
+Methods: `rail` (UTM-triggered updates on the shifted experience), `rail-noutm` (an update every N_ds steps on
+all experience), `bc-online` (the same schedule, own experience cloned with w = 1) and `frozen` (no updates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from rail.envs import ObservationNoise, d4rl_score, episode_seed
+from rail.models.nets import Discriminator, GaussianPolicy
+from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
+from rail.online.learner import ExperienceBuffer, OnlineLearner
+from rail.online.shift import ShiftScorer, UpdateTimeManager
+
+Act = Literal["sample", "mean"]
+
+
+class RunRecorder(Protocol):
+    """Where a run's records go (the MCAP and rerun writers); `None` records nothing."""
+
+    def step(self, record: dict[str, Any], time_ns: int) -> None: ...
+    def update(self, record: dict[str, Any], time_ns: int) -> None: ...
+    def episode(
+        self, record: dict[str, Any], columns: dict[str, np.ndarray], updates: list[dict]
+    ) -> None: ...
+
+
+@dataclass
+class RunSpec:
+    env: ObservationNoise
+    policy: GaussianPolicy  # one model; updated in place by the learner
+    disc: Discriminator
+    scorer: ShiftScorer
+    utm: UpdateTimeManager
+    learner: OnlineLearner | None  # None: frozen
+    buffer: ExperienceBuffer
+    episodes: int
+    seed: int  # episode starts and noise draws (the same for every method)
+    action_seed: int
+    act: Act
+    env_id: str
+    trigger: str  # "shift" (rail) or "schedule" (every N_ds steps)
+
+
+# per-step fields kept in memory for the episode's rerun block
+COLUMNS = ("global_step", "qpos", "kappa", "p_expert", "p_supp", "reward", "d")
+
+
+def choose_action(
+    actor: NumpyPolicy, obs: np.ndarray, rng: np.random.Generator, act: Act, low: np.ndarray, high: np.ndarray
+) -> np.ndarray:
+    """a ~ π(·|s) (or μ(s)), clipped to the action space."""
+    mean, log_std = actor.one(obs)
+    if act == "sample":
+        mean = mean + np.exp(log_std) * rng.standard_normal(len(mean))
+    return np.minimum(np.maximum(mean, low), high)
+
+
+class _StepLog:
+    """Step records wait here until the discriminator they were scored with is about to change (an update)
+    or the episode ends; then d(s, a) of the whole block is one batched forward pass."""
+
+    def __init__(self, recorder: RunRecorder | None, dt: float) -> None:
+        self.recorder, self.dt = recorder, dt
+        self.pending: list[dict[str, Any]] = []
+        self.columns: dict[str, list] = {k: [] for k in COLUMNS}
+
+    def flush(self, critic: NumpyDiscriminator) -> None:
+        if not self.pending:
+            return
+        d = critic(np.array([r["obs"] for r in self.pending]), np.array([r["action"] for r in self.pending]))
+        for record, value in zip(self.pending, d, strict=True):
+            record["d"] = float(value)
+            if self.recorder:
+                self.recorder.step(record, round(record["global_step"] * self.dt * 1e9))
+            for k in COLUMNS:
+                self.columns[k].append(record[k])
+        self.pending.clear()
+
+
+def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> list[dict[str, Any]]:
+    """Play `spec.episodes` episodes with one policy that carries over; returns one record per episode."""
+    env, learner = spec.env, spec.learner
+    actor, critic = NumpyPolicy(spec.policy), NumpyDiscriminator(spec.disc)
+    rng = np.random.default_rng(spec.action_seed)
+    low, high = env.action_space.low, env.action_space.high
+    sim = env.unwrapped.data  # type: ignore[attr-defined]
+    dt = float(env.unwrapped.dt)  # type: ignore[attr-defined]
+    records, global_step, n_updates = [], 0, 0
+    for e in tqdm(range(spec.episodes), desc=desc, unit="ep", leave=False, mininterval=2.0):
+        obs, info = env.reset(seed=episode_seed(spec.seed, "online", e))
+        true_obs = info["true_obs"]
+        spec.utm.new_episode()
+        log = _StepLog(recorder, dt)
+        updates: list[dict] = []
+        ret, shifted_steps, step = 0.0, 0, 0
+        while True:
+            kappa, p_e, p_s = spec.scorer(obs)
+            action = choose_action(actor, obs, rng, spec.act, low, high)
+            shifted, trigger = spec.utm.step(kappa)
+            if shifted or not spec.utm.detect:
+                spec.buffer.add(obs, action, kappa)
+            qpos = sim.qpos.copy()
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            log.pending.append(
+                {
+                    "episode": e,
+                    "step": step,
+                    "global_step": global_step,
+                    "sim_time": step * dt,
+                    "true_obs": true_obs,
+                    "obs": obs,
+                    "qpos": qpos,
+                    "action": action,
+                    "reward": reward,
+                    "kappa": kappa,
+                    "p_expert": p_e,
+                    "p_supp": p_s,
+                    "shifted": shifted,
+                    "shift_count": spec.utm.count,
+                }
+            )
+            if trigger and learner is not None:
+                log.flush(critic)
+                update = {
+                    "update": n_updates,
+                    "episode": e,
+                    "step": step,
+                    "global_step": global_step,
+                    "trigger": spec.trigger,
+                    **learner.update(spec.buffer),
+                }
+                actor, critic = NumpyPolicy(spec.policy), NumpyDiscriminator(spec.disc)
+                n_updates += 1
+                updates.append(update)
+                if recorder:
+                    recorder.update(update, round(global_step * dt * 1e9))
+            ret += reward
+            shifted_steps += shifted
+            obs, true_obs = next_obs, info["true_obs"]
+            step += 1
+            global_step += 1
+            if terminated or truncated:
+                break
+        log.flush(critic)
+        episode = {
+            "episode": e,
+            "global_step": global_step - 1,
+            "steps": step,
+            "return": ret,
+            "score": float(d4rl_score(spec.env_id, ret)),
+            "shifted_fraction": shifted_steps / step,
+            "updates": len(updates),
+            "update_seconds": sum(u["seconds"] for u in updates),
+        }
+        records.append(episode)
+        if recorder:
+            recorder.episode(episode, {k: np.asarray(v) for k, v in log.columns.items()}, updates)
+    return records

@@ -1,0 +1,124 @@
+"""`rail audit`: what happened in a run, from its MCAP alone; for a folder, every run compared by method and σ."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import polars as pl
+
+from rail.errors import RailError
+from rail.io import atomic_path
+from rail.telemetry.mcap_log import RunLog, read_run
+
+
+def episode_table(log: RunLog) -> pl.DataFrame:
+    shifted = log.steps.group_by("episode").agg(pl.col("shifted").sum().alias("shifted_steps"))
+    return (
+        log.episodes.join(shifted, on="episode", how="left")
+        .select("episode", "steps", "return", "score", "shifted_steps", "updates", "update_seconds")
+        .sort("episode")
+    )
+
+
+def update_table(log: RunLog) -> pl.DataFrame:
+    """Each update with the return of the last episode before it and of the first episode after it."""
+    returns = dict(zip(log.episodes["episode"].to_list(), log.episodes["return"].to_list(), strict=True))
+    if log.updates.is_empty():
+        return log.updates
+    return log.updates.with_columns(
+        pl.col("episode")
+        .map_elements(lambda e: returns.get(e - 1), return_dtype=pl.Float64)
+        .alias("return_before"),
+        pl.col("episode")
+        .map_elements(lambda e: returns.get(e + 1), return_dtype=pl.Float64)
+        .alias("return_after"),
+    ).select(
+        "update",
+        "episode",
+        "step",
+        "trigger",
+        "samples",
+        "disc_loss_before",
+        "disc_loss_after",
+        "policy_loss_before",
+        "policy_loss_after",
+        "seconds",
+        "return_before",
+        "return_after",
+    )
+
+
+def run_row(log: RunLog) -> dict:
+    run, e = log.run, log.episodes
+    return {
+        "env": run["env_id"],
+        "method": run["method"],
+        "sigma": float(run["sigma"]),
+        "seed": int(run["seed"]),
+        "complete": log.complete,
+        "episodes": e.height,
+        "return_mean": e["return"].mean(),
+        "score_mean": e["score"].mean(),
+        "shifted_fraction": float(log.steps["shifted"].mean()) if log.steps.height else None,
+        "updates": int(e["updates"].sum()),
+        "update_seconds": e["update_seconds"].sum(),
+    }
+
+
+def _save(table: pl.DataFrame, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        table.write_csv(tmp)
+
+
+def run_audit(path: Path, out: Path | None) -> str:
+    with pl.Config(tbl_rows=60, tbl_cols=20, tbl_width_chars=160, float_precision=3):
+        if path.is_dir():
+            return _audit_folder(path, out or path)
+        return _audit_run(path, out or path.parent)
+
+
+def _audit_run(path: Path, out: Path) -> str:
+    log = read_run(path)
+    episodes, updates = episode_table(log), update_table(log)
+    run = log.run
+    print(
+        f"{path}: {run['env_id']} {run['method']} σ={run['sigma']} seed {run['seed']}"
+        f"{'' if log.complete else ' (INCOMPLETE: the run stopped early; whole episodes only)'}"
+    )
+    print(episodes)
+    print(updates if updates.height else "no updates")
+    stem = path.name.removesuffix(".mcap")
+    _save(episodes, out / f"{stem}.episodes.csv")
+    _save(updates, out / f"{stem}.updates.csv")
+    return (
+        f"audit {path}: {episodes.height} episodes, {log.steps.height} steps, {updates.height} updates, "
+        f"mean return {episodes['return'].mean():.0f} -> {out / stem}.episodes.csv, .updates.csv"
+    )
+
+
+def _audit_folder(folder: Path, out: Path) -> str:
+    paths = sorted(folder.rglob("*.mcap"))
+    if not paths:
+        raise RailError(f"{folder}: no .mcap files (online runs write logs/online/<env>/<method>/...)")
+    runs = pl.DataFrame([run_row(read_run(p)) for p in paths])
+    comparison = (
+        runs.group_by("env", "sigma", "method")
+        .agg(
+            pl.len().alias("runs"),
+            pl.col("episodes").sum(),
+            pl.col("return_mean").mean(),
+            pl.col("return_mean").std().alias("return_std_seeds"),
+            pl.col("score_mean").mean(),
+            pl.col("shifted_fraction").mean(),
+            pl.col("updates").mean(),
+            pl.col("update_seconds").mean(),
+        )
+        .sort("env", "sigma", "return_mean", descending=[False, False, True])
+    )
+    print(runs.sort("env", "sigma", "method", "seed"))
+    print(comparison)
+    _save(runs, out / "runs.csv")
+    _save(comparison, out / "comparison.csv")
+    return (
+        f"audit {folder}: {runs.height} runs compared by method and σ -> {out / 'comparison.csv'}, runs.csv"
+    )

@@ -1,0 +1,204 @@
+"""`rail online`: one lifelong run (env × method × σ × seed) from the offline RAIL policy and discriminator,
+recorded to `logs/online/<env>/<method>/sigma-<σ>/seed-<k>.{mcap,rrd}`; per-episode results to `data/online/`.
+
+Logs are written under `.partial` names and renamed when the run ends; a crashed run leaves its partial MCAP,
+readable up to its last finished episode, and never replaces an earlier complete log.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rail.config import Params
+from rail.data.offline import load_offline
+from rail.envs import ObservationNoise, make_env
+from rail.errors import RailError
+from rail.io import atomic_path
+from rail.methods.density import DensityModel
+from rail.models.nets import load_model, select_model
+from rail.online.learner import ExperienceBuffer, OnlineLearner, UpdateSettings
+from rail.online.run import RunSpec, run_episodes
+from rail.online.shift import ShiftScorer, UpdateTimeManager
+from rail.paths import demos_dir, density_dir, discriminator_dir, online_log, online_result, policy_dir
+from rail.stages.policy import load_weights
+from rail.telemetry.mcap_log import McapRunWriter
+from rail.telemetry.recorder import RunTelemetry
+from rail.telemetry.rerun_log import RerunRunWriter
+from rail.telemetry.robot import RobotModel
+
+OFFLINE_METHOD = "rail"  # every online method starts from the offline RAIL policy and discriminator
+
+
+@dataclass(frozen=True)
+class Run:
+    """One online run's coordinates; `threshold` and `episodes` may differ from params (the κ sweep)."""
+
+    env_id: str
+    method: str
+    sigma: float
+    seed: int
+    threshold: float
+    episodes: int
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]]]:
+    """Everything a run needs, from the offline outputs; and the MCAP metadata that identifies them."""
+    cfg = params.online
+    data = load_offline(demos_dir(run.env_id), run.env_id)
+    density_path = density_dir(run.env_id) / "density.npz"
+    density = DensityModel.load(density_path)
+    density.check(data, density_path)
+    policy_path = policy_dir(run.env_id, OFFLINE_METHOD) / "model.pt"
+    disc_path = discriminator_dir(run.env_id, OFFLINE_METHOD) / "model.pt"
+    obs_dim, act_dim = data.obs.shape[1], data.action.shape[1]
+    stacked_policy = load_model(policy_path, obs_dim=obs_dim, act_dim=act_dim)
+    stacked_disc = load_model(disc_path, obs_dim=obs_dim, act_dim=act_dim)
+    if stacked_policy.extra.get("fingerprint") != data.fingerprint:
+        raise RailError(f"{policy_path}: trained on other demonstrations (stale); rerun `dvc repro`")
+    seeds = stacked_policy.kwargs["seeds"]
+    if run.seed not in params.seeds or len(seeds) != len(params.seeds):
+        raise RailError(
+            f"{policy_path}: holds seeds for params.yaml 'seeds' = {len(seeds)} models; seed {run.seed} "
+            "is not among the offline seeds (rerun `dvc repro`)"
+        )
+    k = params.seeds.index(run.seed)
+    policy, disc = select_model(stacked_policy, k), select_model(stacked_disc, k)
+    train = ~density.holdout
+    weights = load_weights(run.env_id, OFFLINE_METHOD, data.fingerprint, len(params.seeds))[k]
+    expert_rows = np.flatnonzero(train & data.is_expert)
+    offline_rows = np.flatnonzero(train)
+    learner = None
+    if run.method != "frozen":
+        settings = UpdateSettings(
+            disc_steps=cfg.disc_steps,
+            policy_steps=cfg.policy_steps,
+            batch_size=cfg.batch_size,
+            lr=cfg.lr,
+            offline_share=cfg.offline_share,
+            pool_size=cfg.pool_size,
+            weighted=run.method != "bc-online",
+        )
+        learner = OnlineLearner(
+            policy,
+            disc,
+            expert=(data.obs[expert_rows], data.action[expert_rows]),
+            offline=(data.obs[offline_rows], data.action[offline_rows], weights[offline_rows]),
+            settings=settings,
+            seed=cfg.seed + run.seed,
+        )
+    env = ObservationNoise(
+        make_env(run.env_id), sigma=run.sigma, space=cfg.noise_space, obs_std=density.obs_std
+    )
+    scorer = ShiftScorer(
+        gmm_expert=density.gmm_expert,
+        gmm_supp=density.gmm_supp,
+        table_expert=density.table_expert,
+        table_supp=density.table_supp,
+        obs_mean=density.obs_mean,
+        obs_std=density.obs_std,
+        combine=cfg.kappa_combine,
+    )
+    detect = run.method in ("rail", "frozen")
+    spec = RunSpec(
+        env=env,
+        policy=policy,
+        disc=disc,
+        scorer=scorer,
+        utm=UpdateTimeManager(cfg.n_ds, run.threshold, detect=detect),
+        learner=learner,
+        buffer=ExperienceBuffer(cfg.buffer_size, obs_dim, act_dim),
+        episodes=run.episodes,
+        seed=cfg.seed,
+        action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
+        act=cfg.act,
+        env_id=run.env_id,
+        trigger="shift" if detect else "schedule",
+    )
+    metadata = {
+        "run": {
+            "env_id": run.env_id,
+            "method": run.method,
+            "sigma": str(run.sigma),
+            "seed": str(run.seed),
+            "kappa_threshold": str(run.threshold),
+            "episodes": str(run.episodes),
+            "recording_id": f"{run.env_id}/{run.method}/sigma-{run.sigma}/seed-{run.seed}",
+        },
+        "params": {"online": json.dumps(asdict(cfg))},
+        "upstream": {
+            "demos_fingerprint": data.fingerprint,
+            "density_sha256": _sha256(density_path),
+            "policy_sha256": _sha256(policy_path),
+            "discriminator_sha256": _sha256(disc_path),
+        },
+    }
+    return spec, metadata
+
+
+def summarise(episodes: list[dict[str, Any]]) -> dict[str, float]:
+    returns = np.array([e["return"] for e in episodes])
+    steps = np.array([e["steps"] for e in episodes])
+    return {
+        "return_mean": float(returns.mean()),
+        "score_mean": float(np.mean([e["score"] for e in episodes])),
+        "return_last_half": float(returns[len(returns) // 2 :].mean()),
+        "shifted_fraction": float(sum(e["shifted_fraction"] * e["steps"] for e in episodes) / steps.sum()),
+        "updates": int(sum(e["updates"] for e in episodes)),
+        "update_seconds": float(sum(e["update_seconds"] for e in episodes)),
+        "steps": int(steps.sum()),
+    }
+
+
+def run_online(params: Params, env_id: str, method: str, sigma: float, seed: int) -> str:
+    start = time.monotonic()
+    cfg = params.online
+    run = Run(env_id, method, sigma, seed, cfg.kappa_threshold, cfg.episodes)
+    spec, metadata = prepare(params, run)
+    mcap_path, rrd_path = (online_log(env_id, method, sigma, seed, s) for s in (".mcap", ".rrd"))
+    partial = {p: p.with_suffix(f".partial{p.suffix}") for p in (mcap_path, rrd_path)}
+    mcap_path.parent.mkdir(parents=True, exist_ok=True)
+    with partial[mcap_path].open("wb") as fh:
+        telemetry = RunTelemetry(
+            McapRunWriter(fh, metadata),
+            RerunRunWriter(
+                partial[rrd_path],
+                RobotModel(spec.env.unwrapped.model),  # type: ignore[attr-defined]
+                threshold=run.threshold,
+                recording_id=metadata["run"]["recording_id"],
+            ),
+            dt=float(spec.env.unwrapped.dt),  # type: ignore[attr-defined]
+        )
+        try:
+            episodes = run_episodes(spec, telemetry, desc=f"online {env_id} {method} σ={sigma} seed {seed}")
+        except BaseException as exc:
+            telemetry.rerun.close()
+            raise RailError(
+                f"online run stopped ({type(exc).__name__}: {exc}); {partial[mcap_path]} holds every "
+                "episode that finished (`rail audit` reads it)"
+            ) from exc
+        telemetry.close()
+    for final, tmp in partial.items():
+        os.replace(tmp, final)
+    summary = {"run": metadata["run"], "summary": summarise(episodes), "episodes": episodes}
+    out = online_result(env_id, method, sigma, seed)
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    s = summary["summary"]
+    return (
+        f"online {env_id} {method} σ={sigma} seed {seed}: {cfg.episodes} episodes, return mean "
+        f"{s['return_mean']:.0f} (D4RL {s['score_mean']:.1f}, last half {s['return_last_half']:.0f}) | "
+        f"shifted {100 * s['shifted_fraction']:.0f}% of steps | {s['updates']} updates, "
+        f"{s['update_seconds']:.1f} s | {time.monotonic() - start:.0f} s -> {mcap_path}, {rrd_path.name}"
+    )

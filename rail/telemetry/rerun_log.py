@@ -1,0 +1,180 @@
+"""The rerun recording of one online run: the robot in 3D, κ against its threshold, P_E, P_S, reward and
+return, and every update as a log line, on a `step` (within the run) and an `episode` timeline.
+
+Data goes out one episode at a time with `send_columns`, so logging costs a few µs per step; the same
+`log_episode` call draws a live run and a replay from MCAP, so both give the same recording.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from rail.telemetry.robot import RobotModel, Shape
+
+APP_ID = "rail-online"
+COLORS = {
+    "kappa": (31, 119, 180),
+    "threshold": (214, 39, 40),
+    "P_E": (44, 160, 44),
+    "P_S": (255, 127, 14),
+    "reward": (148, 103, 189),
+    "return": (23, 190, 207),
+    "d": (140, 86, 75),
+}
+SERIES = {  # entity -> (legend name, colour key)
+    "shift/kappa": ("κ(s)", "kappa"),
+    "shift/threshold": ("κ_TH", "threshold"),
+    "inclusion/P_E": ("P_E(s)", "P_E"),
+    "inclusion/P_S": ("P_S(s)", "P_S"),
+    "reward/step": ("reward", "reward"),
+    "reward/return": ("return so far", "return"),
+    "discriminator/d": ("d(s, a)", "d"),
+    "episode/return": ("episode return", "return"),
+    "episode/score": ("D4RL score", "reward"),
+}
+
+
+def blueprint() -> rrb.Blueprint:
+    """Robot on the left; κ, inclusion, reward and episode curves stacked on the right; updates below."""
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="κ(s) and threshold", origin="shift"),
+        rrb.TimeSeriesView(name="P_E and P_S", origin="inclusion"),
+        rrb.TimeSeriesView(name="reward and return", origin="reward"),
+        rrb.TimeSeriesView(name="d(s, a) of the action taken", origin="discriminator"),
+        rrb.TimeSeriesView(name="episodes", origin="episode"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="robot", origin="world"),
+                rrb.TextLogView(name="updates", origin="events"),
+                row_shares=[3, 1],
+            ),
+            plots,
+            column_shares=[1, 1],
+        ),
+        rrb.TimePanel(timeline="step"),
+        collapse_panels=True,
+    )
+
+
+def _log_shape(rec: rr.RecordingStream, path: str, shape: Shape) -> None:
+    color = [shape.rgba]
+    if shape.kind == "capsule":
+        radius, half = shape.size[0], shape.size[1]
+        # rerun's capsule runs from its origin along +z; MuJoCo's is centred on the geom
+        axis = _rotate(shape.quat_xyzw, np.array([0.0, 0.0, 1.0]))
+        rec.log(
+            path,
+            rr.Capsules3D(
+                lengths=[2 * half],
+                radii=[radius],
+                translations=[shape.pos - half * axis],
+                quaternions=[shape.quat_xyzw],
+                colors=color,
+            ),
+            static=True,
+        )
+    elif shape.kind in ("sphere", "ellipsoid"):
+        radii = [shape.size[0]] * 3 if shape.kind == "sphere" else list(shape.size)
+        rec.log(
+            path,
+            rr.Ellipsoids3D(
+                half_sizes=[radii], centers=[shape.pos], quaternions=[shape.quat_xyzw], colors=color
+            ),
+            static=True,
+        )
+    else:  # box, or a plane drawn as a thin slab (an infinite plane as 20 m square)
+        half = (
+            list(shape.size) if shape.kind == "box" else [shape.size[0] or 10.0, shape.size[1] or 10.0, 0.005]
+        )
+        rec.log(
+            path,
+            rr.Boxes3D(
+                half_sizes=[half],
+                centers=[shape.pos],
+                quaternions=[shape.quat_xyzw],
+                colors=[(200, 200, 200, 255)] if shape.kind == "plane" else color,
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+
+
+def _rotate(quat_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
+    x, y, z, w = quat_xyzw
+    u = np.array([x, y, z])
+    return v + 2 * np.cross(u, np.cross(u, v) + w * v)
+
+
+class RerunRunWriter:
+    """Streams a run into an `.rrd` file with the default blueprint."""
+
+    def __init__(self, path: Path, robot: RobotModel, *, threshold: float, recording_id: str) -> None:
+        self.robot, self.threshold = robot, threshold
+        self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        self.rec.save(path, default_blueprint=blueprint())
+        for entity, (name, color) in SERIES.items():
+            self.rec.log(entity, rr.SeriesLines(names=name, colors=[COLORS[color]]), static=True)
+        for shape_index, shape in enumerate(robot.shapes):
+            body = "world/floor" if shape.body == robot.bodies[0] else f"world/robot/{shape.body}"
+            _log_shape(self.rec, f"{body}/geom_{shape_index}", shape)
+
+    def log_episode(self, episode: int, columns: dict[str, np.ndarray], updates: list[dict]) -> None:
+        """One episode: `columns` holds per-step arrays (global_step, qpos, kappa, p_expert, p_supp, reward, d)."""
+        steps = np.asarray(columns["global_step"], dtype=np.int64)
+        n = len(steps)
+        if n == 0:
+            return
+        times = [
+            rr.TimeColumn("step", sequence=steps),
+            rr.TimeColumn("episode", sequence=np.full(n, episode)),
+        ]
+        pos, quat = self.robot.poses(columns["qpos"])
+        for b in range(1, len(self.robot.bodies)):
+            self.rec.send_columns(
+                f"world/robot/{self.robot.bodies[b]}",
+                indexes=times,
+                columns=rr.Transform3D.columns(translation=pos[:, b], quaternion=quat[:, b]),
+            )
+        reward = np.asarray(columns["reward"], dtype=np.float64)
+        series = {
+            "shift/kappa": columns["kappa"],
+            "shift/threshold": np.full(n, self.threshold),
+            "inclusion/P_E": columns["p_expert"],
+            "inclusion/P_S": columns["p_supp"],
+            "reward/step": reward,
+            "reward/return": np.cumsum(reward),
+            "discriminator/d": columns["d"],
+        }
+        for entity, values in series.items():
+            self.rec.send_columns(
+                entity, indexes=times, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64))
+            )
+        for u in updates:
+            self.rec.set_time("step", sequence=int(u["global_step"]))
+            self.rec.set_time("episode", sequence=episode)
+            self.rec.log(
+                "events/updates",
+                rr.TextLog(
+                    f"update {u['update']} ({u['trigger']}) at episode {episode} step {u['step']}: "
+                    f"{u['samples']} samples, disc loss {u['disc_loss_before']:.3f} -> "
+                    f"{u['disc_loss_after']:.3f}, policy NLL {u['policy_loss_before']:.3f} -> "
+                    f"{u['policy_loss_after']:.3f}, {1000 * u['seconds']:.0f} ms",
+                    level="INFO",
+                ),
+            )
+
+    def log_episode_end(self, record: dict) -> None:
+        self.rec.set_time("step", sequence=int(record["global_step"]))
+        self.rec.set_time("episode", sequence=int(record["episode"]))
+        self.rec.log("episode/return", rr.Scalars(record["return"]))
+        self.rec.log("episode/score", rr.Scalars(record["score"]))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

@@ -1,0 +1,242 @@
+"""The online phase: κ and P_X on known distributions, the UTM counter, the learner, and a recorded run
+(one MCAP message per env step, a verified .rrd, audit, replay, and a crash that keeps whole episodes)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rail.config import DensityConfig, DiscriminatorConfig, OnlineConfig, Params, PolicyConfig
+from rail.models.density import GMMDensity, InclusionTable
+from rail.models.nets import Discriminator, select_model
+from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
+from rail.online.shift import ShiftScorer, UpdateTimeManager
+from rail.stages.audit import run_audit
+from rail.stages.density import run_density
+from rail.stages.discriminator import run_discriminator
+from rail.stages.online import Run, prepare, run_online
+from rail.stages.policy import run_policy
+from rail.stages.replay import replay
+from rail.telemetry.mcap_log import McapRunWriter, read_run
+from tests.conftest import small_policy
+from tests.test_offline_stages import write_tier
+
+RERUN = Path(sys.executable).parent / "rerun"
+
+
+def standard_gmm(d: int, k: int = 1, offset: float = 0.0) -> GMMDensity:
+    means = np.zeros((k, d)) + offset
+    means[:, 0] += np.arange(k) * 3.0
+    return GMMDensity(np.log(np.full(k, 1.0 / k)), means, np.repeat(np.eye(d)[None], k, 0))
+
+
+def scorer(combine: str = "mean", alpha: float = 0.5, k_supp: int = 1) -> ShiftScorer:
+    rng = np.random.default_rng(0)
+    d = 2
+    e, s = standard_gmm(d), standard_gmm(d, k_supp, offset=0.5)
+    tables = [
+        InclusionTable(np.sort(g.log_density(rng.standard_normal((4000, d)) + off)), alpha)
+        for g, off in ((e, 0.0), (s, 0.5))
+    ]
+    return ShiftScorer(
+        gmm_expert=e,
+        gmm_supp=s,
+        table_expert=tables[0],
+        table_supp=tables[1],
+        obs_mean=np.zeros(d),
+        obs_std=np.ones(d),
+        combine=combine,  # type: ignore[arg-type]
+    )
+
+
+def test_inclusion_probability_on_a_standard_normal() -> None:
+    """Under N(0, I): P = 1 at the mode, 0 far out; with α = 1 P is the CDF of log p, ≈ 0.5 at its median."""
+    sc = scorer()
+    assert sc.tables[0].probability(np.array([sc.gmms(np.zeros(2))[0]]))[0] == 1.0
+    kappa, p_e, p_s = sc(np.array([12.0, -12.0]))
+    assert p_e == 0.0 and p_s == 0.0 and kappa == 0.0
+    plain = InclusionTable(sc.tables[0].sorted_log_density, 1.0)
+    # a 2-d standard normal's log density has its median at radius² = 2 ln 2
+    r = np.sqrt(2 * np.log(2))
+    median = standard_gmm(2).log_density(np.array([[r, 0.0]]))
+    assert abs(plain.probability(median)[0] - 0.5) < 0.03
+    assert abs(sc.tables[0].probability(median)[0] - 1.0) < 0.06  # α = 0.5 doubles it, capped at 1
+
+
+@pytest.mark.parametrize("k_supp", [1, 3])
+def test_the_per_step_scorer_equals_the_batched_densities(k_supp: int) -> None:
+    sc = scorer(k_supp=k_supp)
+    e, s = standard_gmm(2), standard_gmm(2, k_supp, offset=0.5)
+    for x in np.random.default_rng(1).standard_normal((50, 2)) * 2:
+        kappa, p_e, p_s = sc(x)
+        want_e = sc.tables[0].probability(e.log_density(x[None]))[0]
+        want_s = sc.tables[1].probability(s.log_density(x[None]))[0]
+        assert p_e == pytest.approx(want_e) and p_s == pytest.approx(want_s)
+        assert kappa == pytest.approx((want_e + want_s) / 2)
+        assert scorer("max", k_supp=k_supp)(x)[0] == pytest.approx(max(want_e, want_s))
+
+
+def test_update_time_management_counts_consecutive_shifted_steps() -> None:
+    utm = UpdateTimeManager(n_ds=3, threshold=0.4)
+    kappas = [0.9, 0.1, 0.1, 0.9, 0.1, 0.1, 0.1, 0.1, 0.4]
+    steps = [(*utm.step(k), utm.count) for k in kappas]
+    assert steps == [
+        (False, False, 0),
+        (True, False, 1),
+        (True, False, 2),
+        (False, False, 0),  # a familiar state breaks the run of shifted steps
+        (True, False, 1),
+        (True, False, 2),
+        (True, True, 0),  # N_ds reached: update, count restarts
+        (True, False, 1),
+        (False, False, 0),  # κ = κ_TH is not shifted
+    ]
+    utm.step(0.0)
+    utm.new_episode()
+    assert utm.count == 0
+    schedule = UpdateTimeManager(n_ds=2, threshold=0.4, detect=False)
+    assert [schedule.step(0.9)[1] for _ in range(5)] == [False, True, False, True, False]
+
+
+def test_numpy_inference_matches_torch_and_select_model_picks_one_seed() -> None:
+    torch.manual_seed(0)
+    mean, std = np.arange(5.0), np.linspace(0.5, 2.0, 5)
+    policy = small_policy(5, 2, 16, [3, 4, 5], obs_mean=mean, obs_std=std)
+    one = select_model(policy, 1)
+    obs = np.random.default_rng(0).standard_normal(5).astype(np.float32)
+    mu, log_std = (t[0, 0].detach().numpy() for t in one(torch.as_tensor(obs)[None, None]))
+    mu_stack = policy(torch.as_tensor(obs)[None, None].expand(3, 1, 5))[0][1, 0].detach().numpy()
+    np.testing.assert_allclose(mu, mu_stack, rtol=1e-6)
+    got_mu, got_log_std = NumpyPolicy(one).one(obs)
+    np.testing.assert_allclose(got_mu, mu, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got_log_std, log_std, rtol=1e-4, atol=1e-5)
+    disc = Discriminator(
+        n_models=1, obs_dim=5, act_dim=2, hidden=[16, 16], seeds=[0], obs_mean=mean, obs_std=std, clip=0.01
+    )
+    o, a = np.random.default_rng(1).standard_normal((2, 7, 5)).astype(np.float32)[0], np.ones((7, 2), np.float32)
+    want = disc(torch.as_tensor(o)[None], torch.as_tensor(a)[None])[0].detach().numpy()
+    np.testing.assert_allclose(NumpyDiscriminator(disc)(o, a), want, rtol=1e-4, atol=1e-6)
+
+
+def tiny_online(**overrides: object) -> Params:
+    online = OnlineConfig(
+        episodes=2, seeds=[0], n_ds=3, disc_steps=2, policy_steps=2, pool_size=64, buffer_size=500
+    )
+    return Params(
+        seeds=[0, 1],
+        density=DensityConfig(helper_steps=20, components=[1]),
+        discriminator=DiscriminatorConfig(methods=["rail"], steps=20, log_every=10),
+        policy=PolicyConfig(steps=10, methods=["rail"]),
+        online=dataclasses.replace(online, **overrides),  # type: ignore[arg-type]
+    )
+
+
+@pytest.fixture(scope="module")
+def offline_repo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A working directory with tiny demos and the offline rail models trained on them."""
+    root = tmp_path_factory.mktemp("online")
+    folder = root / "data" / "demos" / "Hopper-v5"
+    write_tier(folder, "expert", 0, 10)
+    write_tier(folder, "random", 1, 20)
+    cwd = os.getcwd()
+    os.chdir(root)
+    params = tiny_online()
+    run_density(params, "Hopper-v5")
+    run_discriminator(params, "Hopper-v5", "rail")
+    run_policy(params, "Hopper-v5", "rail")
+    os.chdir(cwd)
+    return root
+
+
+@pytest.fixture
+def in_repo(offline_repo: Path) -> Path:
+    cwd = os.getcwd()
+    os.chdir(offline_repo)
+    yield offline_repo
+    os.chdir(cwd)
+
+
+def verify_rrd(path: Path) -> None:
+    done = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_recorded_run_logs_every_step_and_audits_and_replays(
+    in_repo: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    params = tiny_online(episodes=3)
+    line = run_online(params, "Hopper-v5", "rail", 0.1, 0)
+    assert line.startswith("online Hopper-v5 rail σ=0.1 seed 0: 3 episodes")
+    result = json.loads((in_repo / "data/online/Hopper-v5/rail/sigma-0.1/seed-0.json").read_text())
+    log = read_run(in_repo / "logs/online/Hopper-v5/rail/sigma-0.1/seed-0.mcap")
+    steps = sum(e["steps"] for e in result["episodes"])
+    assert log.complete and log.steps.height == steps == result["summary"]["steps"]
+    assert log.steps["global_step"].to_list() == list(range(steps))  # one message per env step, in order
+    assert log.episodes["return"].to_list() == pytest.approx([e["return"] for e in result["episodes"]])
+    assert log.updates.height == result["summary"]["updates"] > 0
+    assert log.metadata["upstream"]["demos_fingerprint"] and log.run["method"] == "rail"
+    # rail updates only after N_ds consecutive shifted steps, each seen in the step channel
+    for u in log.updates.iter_rows(named=True):
+        window = log.steps.filter(
+            (log.steps["global_step"] > u["global_step"] - 3) & (log.steps["global_step"] <= u["global_step"])
+        )
+        assert window["shifted"].all()
+    rrd = in_repo / "logs/online/Hopper-v5/rail/sigma-0.1/seed-0.rrd"
+    verify_rrd(rrd)
+    summary = run_audit(log.path, in_repo / "audit")
+    out = capsys.readouterr().out
+    assert "return_before" in out and f"{steps} steps" in summary
+    assert (in_repo / "audit" / "seed-0.episodes.csv").read_text().count("\n") == 4
+    assert replay(log.path, in_repo / "replay.rrd") == 3
+    verify_rrd(in_repo / "replay.rrd")
+
+
+def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(in_repo: Path) -> None:
+    params = tiny_online(episodes=1)
+    summaries = {}
+    for method in ("frozen", "bc-online", "rail-noutm"):
+        run_online(params, "Hopper-v5", method, 0.1, 0)
+        summaries[method] = json.loads((in_repo / f"data/online/Hopper-v5/{method}/sigma-0.1/seed-0.json").read_text())
+    assert summaries["frozen"]["summary"]["updates"] == 0
+    steps = summaries["rail-noutm"]["summary"]["steps"]
+    assert summaries["rail-noutm"]["summary"]["updates"] == steps // 3  # every N_ds = 3 steps, no detection
+    logs = {m: read_run(in_repo / f"logs/online/Hopper-v5/{m}/sigma-0.1/seed-0.mcap") for m in summaries}
+    first = {m: log.steps["action"][0].to_list() for m, log in logs.items()}
+    assert first["frozen"] == first["bc-online"] == first["rail-noutm"]  # same policy, same first draw
+
+
+def test_a_run_that_dies_keeps_every_finished_episode(in_repo: Path) -> None:
+    _, metadata = prepare(tiny_online(), Run("Hopper-v5", "frozen", 0.1, 0, 0.4, 1))
+    buffer = io.BytesIO()
+    writer = McapRunWriter(buffer, metadata)
+    for e in range(2):
+        for t in range(5):
+            writer.write("/rail/step", {"episode": e, "step": t, "global_step": 5 * e + t}, 5 * e + t)
+        writer.end_episode({"episode": e, "global_step": 5 * e + 4, "steps": 5, "return": 1.0}, 5 * e + 4)
+    writer.write("/rail/step", {"episode": 2, "step": 0, "global_step": 10}, 10)  # then the process dies
+    path = in_repo / "crashed.mcap"
+    path.write_bytes(buffer.getvalue() + b"\x05\x00\x01")  # a record cut short
+    log = read_run(path)
+    assert not log.complete and log.episodes.height == 2 and log.steps.height == 10
+
+
+def test_the_online_stage_refuses_an_unknown_seed_and_a_missing_policy(in_repo: Path, tmp_path: Path) -> None:
+    from rail.errors import RailError
+
+    with pytest.raises(RailError, match="seed 7"):
+        run_online(tiny_online(), "Hopper-v5", "rail", 0.1, 7)
+    shutil.copytree(in_repo / "data" / "demos", tmp_path / "data" / "demos")
+    shutil.copytree(in_repo / "data" / "density", tmp_path / "data" / "density")
+    os.chdir(tmp_path)
+    with pytest.raises(RailError, match="run `dvc repro`"):
+        run_online(tiny_online(), "Hopper-v5", "rail", 0.1, 0)
