@@ -118,8 +118,12 @@ stages:
       - data/policy/${item.env}/rail
       - rail/online
       - rail/models
+      - rail/methods
+      - rail/data
       - rail/telemetry
+      - rail/envs.py
       - rail/stages/online.py
+      - rail/stages/policy.py
     params:
       - seeds
       - online
@@ -139,7 +143,11 @@ stages:
       - data/policy/${item.env}/rail
       - rail/online
       - rail/models
+      - rail/methods
+      - rail/data
+      - rail/envs.py
       - rail/stages/online.py
+      - rail/stages/policy.py
       - rail/stages/kappa_sweep.py
     params:
       - seeds

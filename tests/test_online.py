@@ -123,7 +123,10 @@ def test_numpy_inference_matches_torch_and_select_model_picks_one_seed() -> None
     disc = Discriminator(
         n_models=1, obs_dim=5, act_dim=2, hidden=[16, 16], seeds=[0], obs_mean=mean, obs_std=std, clip=0.01
     )
-    o, a = np.random.default_rng(1).standard_normal((2, 7, 5)).astype(np.float32)[0], np.ones((7, 2), np.float32)
+    o, a = (
+        np.random.default_rng(1).standard_normal((2, 7, 5)).astype(np.float32)[0],
+        np.ones((7, 2), np.float32),
+    )
     want = disc(torch.as_tensor(o)[None], torch.as_tensor(a)[None])[0].detach().numpy()
     np.testing.assert_allclose(NumpyDiscriminator(disc)(o, a), want, rtol=1e-4, atol=1e-6)
 
@@ -167,7 +170,9 @@ def in_repo(offline_repo: Path) -> Path:
 
 
 def verify_rrd(path: Path) -> None:
-    done = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
 
 
@@ -199,6 +204,14 @@ def test_a_recorded_run_logs_every_step_and_audits_and_replays(
     assert (in_repo / "audit" / "seed-0.episodes.csv").read_text().count("\n") == 4
     assert replay(log.path, in_repo / "replay.rrd") == 3
     verify_rrd(in_repo / "replay.rrd")
+    # MCAP is the source of truth: the replay holds the same data as the live recording
+    same = subprocess.run(
+        [str(RERUN), "rrd", "compare", "--unordered", str(rrd), str(in_repo / "replay.rrd")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert same.returncode == 0, same.stderr[-2000:]
 
 
 def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(in_repo: Path) -> None:
@@ -206,7 +219,9 @@ def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(
     summaries = {}
     for method in ("frozen", "bc-online", "rail-noutm"):
         run_online(params, "Hopper-v5", method, 0.1, 0)
-        summaries[method] = json.loads((in_repo / f"data/online/Hopper-v5/{method}/sigma-0.1/seed-0.json").read_text())
+        summaries[method] = json.loads(
+            (in_repo / f"data/online/Hopper-v5/{method}/sigma-0.1/seed-0.json").read_text()
+        )
     assert summaries["frozen"]["summary"]["updates"] == 0
     steps = summaries["rail-noutm"]["summary"]["steps"]
     assert summaries["rail-noutm"]["summary"]["updates"] == steps // 3  # every N_ds = 3 steps, no detection

@@ -47,7 +47,7 @@ def run_online_report(params: Params) -> str:
     cfg = params.online
     metrics: dict[str, Any] = {}
     lines = [
-        "# Online adaptation\n",
+        "# Online adaptation\n\n",
         f"Lifelong runs of {cfg.episodes} episodes from the offline RAIL policy ({cfg.noise_space} noise, "
         f"κ_TH = {cfg.kappa_threshold}, N_ds = {cfg.n_ds}, {cfg.disc_steps}+{cfg.policy_steps} gradient steps per "
         f"update, actions {'sampled from π' if cfg.act == 'sample' else 'μ(s)'}). Return and D4RL score: mean over "

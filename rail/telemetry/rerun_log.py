@@ -155,26 +155,36 @@ class RerunRunWriter:
             self.rec.send_columns(
                 entity, indexes=times, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64))
             )
-        for u in updates:
-            self.rec.set_time("step", sequence=int(u["global_step"]))
-            self.rec.set_time("episode", sequence=episode)
-            self.rec.log(
+        if updates:
+            self.rec.send_columns(
                 "events/updates",
-                rr.TextLog(
-                    f"update {u['update']} ({u['trigger']}) at episode {episode} step {u['step']}: "
-                    f"{u['samples']} samples, disc loss {u['disc_loss_before']:.3f} -> "
-                    f"{u['disc_loss_after']:.3f}, policy NLL {u['policy_loss_before']:.3f} -> "
-                    f"{u['policy_loss_after']:.3f}, {1000 * u['seconds']:.0f} ms",
-                    level="INFO",
+                indexes=[
+                    rr.TimeColumn("step", sequence=[u["global_step"] for u in updates]),
+                    rr.TimeColumn("episode", sequence=[episode] * len(updates)),
+                ],
+                columns=rr.TextLog.columns(
+                    text=[_describe(u) for u in updates], level=["INFO"] * len(updates)
                 ),
             )
 
     def log_episode_end(self, record: dict) -> None:
-        self.rec.set_time("step", sequence=int(record["global_step"]))
-        self.rec.set_time("episode", sequence=int(record["episode"]))
-        self.rec.log("episode/return", rr.Scalars(record["return"]))
-        self.rec.log("episode/score", rr.Scalars(record["score"]))
+        times = [
+            rr.TimeColumn("step", sequence=[record["global_step"]]),
+            rr.TimeColumn("episode", sequence=[record["episode"]]),
+        ]
+        for name in ("return", "score"):
+            self.rec.send_columns(
+                f"episode/{name}", indexes=times, columns=rr.Scalars.columns(scalars=[float(record[name])])
+            )
 
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+
+
+def _describe(u: dict) -> str:
+    return (
+        f"update {u['update']} ({u['trigger']}) at episode {u['episode']} step {u['step']}: "
+        f"{u['samples']} samples, disc loss {u['disc_loss_before']:.3f} -> {u['disc_loss_after']:.3f}, "
+        f"policy NLL {u['policy_loss_before']:.3f} -> {u['policy_loss_after']:.3f}, {1000 * u['seconds']:.0f} ms"
+    )
