@@ -255,3 +255,14 @@ def test_the_online_stage_refuses_an_unknown_seed_and_a_missing_policy(in_repo: 
     os.chdir(tmp_path)
     with pytest.raises(RailError, match="run `dvc repro`"):
         run_online(tiny_online(), "Hopper-v5", "rail", 0.1, 0)
+
+
+def test_audit_of_a_folder_compares_runs_by_method_and_sigma(in_repo: Path) -> None:
+    params = tiny_online(episodes=1)
+    for method in ("rail", "frozen"):
+        run_online(params, "Hopper-v5", method, 0.2, 0)
+    line = run_audit(in_repo / "logs" / "online", in_repo / "compare")
+    assert "runs compared by method and σ" in line
+    table = (in_repo / "compare" / "comparison.csv").read_text().splitlines()
+    assert table[0].startswith("env,sigma,method,runs")
+    assert any(",0.2,frozen,1," in row for row in table) and any(",0.2,rail,1," in row for row in table)
