@@ -18,7 +18,7 @@ import numpy as np
 
 from rail.config import load_params
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
-from rail.online.run import COLUMNS, choose_action
+from rail.online.run import COLUMNS, choose_action, score_actions, step_record
 from rail.stages.online import Run, prepare
 from rail.telemetry.mcap_log import McapRunWriter
 from rail.telemetry.rerun_log import RerunRunWriter
@@ -39,6 +39,7 @@ def main() -> None:
     timings = {k: 0.0 for k in ("env.step", "policy", "d(s, a)", "κ", "MCAP", "rerun")}
     records = []
     obs, info = env.reset(seed=0)
+    true_obs, dt = info["true_obs"], float(env.unwrapped.dt)  # type: ignore[attr-defined]
     clock = time.perf_counter
     for t in range(args.steps):
         t0 = clock()
@@ -55,33 +56,16 @@ def main() -> None:
         timings["d(s, a)"] += t2 - t1
         timings["κ"] += t3 - t2
         timings["env.step"] += t4 - t3
-        records.append(
-            {
-                "episode": 0,
-                "step": t,
-                "global_step": t,
-                "sim_time": t * 0.008,
-                "true_obs": info["true_obs"],
-                "obs": obs,
-                "qpos": qpos,
-                "action": action,
-                "reward": reward,
-                "kappa": kappa,
-                "p_expert": p_e,
-                "p_supp": p_s,
-                "shifted": shifted,
-                "shift_count": spec.utm.count,
-            }
-        )
-        obs = next_obs
+        scores = (kappa, p_e, p_s)
+        record = step_record(0, t, t, dt, true_obs, obs, qpos, action, reward, scores)
+        records.append(record | {"shifted": shifted, "shift_count": spec.utm.count})
+        obs, true_obs = next_obs, info["true_obs"]
         if terminated or truncated:
             obs, info = env.reset(seed=t)
+            true_obs = info["true_obs"]
     t0 = clock()
     for start in range(0, len(records), 1000):  # d is scored in blocks (between updates; here 1000 steps)
-        block = records[start : start + 1000]
-        d = critic(np.array([r["obs"] for r in block]), np.array([r["action"] for r in block]))
-        for r, value in zip(block, d, strict=True):
-            r["d"] = float(value)
+        score_actions(critic, records[start : start + 1000])
     timings["d(s, a)"] = clock() - t0
     with tempfile.TemporaryDirectory() as tmp:
         with (Path(tmp) / "run.mcap").open("wb") as fh:

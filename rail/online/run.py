@@ -63,6 +63,43 @@ def choose_action(
     return np.minimum(np.maximum(mean, low), high)
 
 
+def step_record(
+    episode: int,
+    step: int,
+    global_step: int,
+    dt: float,
+    true_obs: np.ndarray,
+    obs: np.ndarray,
+    qpos: np.ndarray,
+    action: np.ndarray,
+    reward: float,
+    scores: tuple[float, float, float],
+) -> dict[str, Any]:
+    """The `/rail/step` message of one step, less the UTM fields and d(s, a)."""
+    kappa, p_e, p_s = scores
+    return {
+        "episode": episode,
+        "step": step,
+        "global_step": global_step,
+        "sim_time": step * dt,
+        "true_obs": true_obs,
+        "obs": obs,
+        "qpos": qpos,
+        "action": action,
+        "reward": reward,
+        "kappa": kappa,
+        "p_expert": p_e,
+        "p_supp": p_s,
+    }
+
+
+def score_actions(critic: NumpyDiscriminator, records: list[dict[str, Any]]) -> None:
+    """Set d(s, a) of every record in one batched forward pass."""
+    d = critic(np.array([r["obs"] for r in records]), np.array([r["action"] for r in records]))
+    for record, value in zip(records, d, strict=True):
+        record["d"] = float(value)
+
+
 class _StepLog:
     """Step records wait here until the discriminator they were scored with is about to change (an update)
     or the episode ends; then d(s, a) of the whole block is one batched forward pass."""
@@ -75,9 +112,8 @@ class _StepLog:
     def flush(self, critic: NumpyDiscriminator) -> None:
         if not self.pending:
             return
-        d = critic(np.array([r["obs"] for r in self.pending]), np.array([r["action"] for r in self.pending]))
-        for record, value in zip(self.pending, d, strict=True):
-            record["d"] = float(value)
+        score_actions(critic, self.pending)
+        for record in self.pending:
             if self.recorder:
                 self.recorder.step(record, round(record["global_step"] * self.dt * 1e9))
             for k in COLUMNS:
@@ -110,22 +146,8 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> list
             qpos = sim.qpos.copy()
             next_obs, reward, terminated, truncated, info = env.step(action)
             log.pending.append(
-                {
-                    "episode": e,
-                    "step": step,
-                    "global_step": global_step,
-                    "sim_time": step * dt,
-                    "true_obs": true_obs,
-                    "obs": obs,
-                    "qpos": qpos,
-                    "action": action,
-                    "reward": reward,
-                    "kappa": kappa,
-                    "p_expert": p_e,
-                    "p_supp": p_s,
-                    "shifted": shifted,
-                    "shift_count": spec.utm.count,
-                }
+                step_record(e, step, global_step, dt, true_obs, obs, qpos, action, reward, (kappa, p_e, p_s))
+                | {"shifted": shifted, "shift_count": spec.utm.count}
             )
             if trigger and learner is not None:
                 log.flush(critic)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 import orjson
 import polars as pl
 from mcap.exceptions import McapError
@@ -128,10 +127,6 @@ class RunLog:
     @property
     def run(self) -> dict[str, str]:
         return self.metadata.get("run", {})
-
-    def array(self, column: str) -> np.ndarray:
-        """A list column of `steps` as a (T, dim) float array."""
-        return np.asarray(self.steps[column].to_list(), dtype=np.float64)
 
 
 def _frame(rows: list[dict[str, Any]], fields: dict[str, dict[str, Any]]) -> pl.DataFrame:
