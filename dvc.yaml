@@ -78,6 +78,8 @@ stages:
       - data/density/${item.env}
       - data/policy/${item.env}/${item.method}
       - rail/evaluation.py
+      - rail/models/mlp.py
+      - rail/models/numpy_nets.py
       - rail/envs.py
       - rail/stages/evaluate.py
     params:

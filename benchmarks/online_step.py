@@ -39,6 +39,9 @@ def main() -> None:
     timings = {k: 0.0 for k in ("env.step", "policy", "d(s, a)", "κ", "MCAP", "rerun")}
     records = []
     obs, info = env.reset(seed=0)
+    t0 = time.perf_counter()
+    choose_action(actor, obs, rng, "sample", low, high), spec.scorer(obs)  # compiles, or loads the cache
+    print(f"compiled kernels ready in {time.perf_counter() - t0:.2f} s (once per process)")
     true_obs, dt = info["true_obs"], float(env.unwrapped.dt)  # type: ignore[attr-defined]
     clock = time.perf_counter
     for t in range(args.steps):

@@ -40,7 +40,9 @@ def standard_gmm(d: int, k: int = 1, offset: float = 0.0) -> GMMDensity:
     return GMMDensity(np.log(np.full(k, 1.0 / k)), means, np.repeat(np.eye(d)[None], k, 0))
 
 
-def scorer(combine: str = "mean", alpha: float = 0.5, k_supp: int = 1) -> ShiftScorer:
+def scorer(
+    combine: str = "mean", alpha: float = 0.5, k_supp: int = 1, mean: float = 0.0, std: float = 1.0
+) -> ShiftScorer:
     rng = np.random.default_rng(0)
     d = 2
     e, s = standard_gmm(d), standard_gmm(d, k_supp, offset=0.5)
@@ -53,8 +55,8 @@ def scorer(combine: str = "mean", alpha: float = 0.5, k_supp: int = 1) -> ShiftS
         gmm_supp=s,
         table_expert=tables[0],
         table_supp=tables[1],
-        obs_mean=np.zeros(d),
-        obs_std=np.ones(d),
+        obs_mean=np.full(d, mean),
+        obs_std=np.full(d, std),
         combine=combine,  # type: ignore[arg-type]
     )
 
@@ -75,15 +77,18 @@ def test_inclusion_probability_on_a_standard_normal() -> None:
 
 @pytest.mark.parametrize("k_supp", [1, 3])
 def test_the_per_step_scorer_equals_the_batched_densities(k_supp: int) -> None:
-    sc = scorer(k_supp=k_supp)
+    """Raw observations, z-scored with mean 3 and std 2 (folded into the scorer's factors)."""
+    sc = scorer(k_supp=k_supp, mean=3.0, std=2.0)
     e, s = standard_gmm(2), standard_gmm(2, k_supp, offset=0.5)
-    for x in np.random.default_rng(1).standard_normal((50, 2)) * 2:
+    for x in 3.0 + np.random.default_rng(1).standard_normal((50, 2)) * 4:
+        z = (x[None] - 3.0) / 2.0
         kappa, p_e, p_s = sc(x)
-        want_e = sc.tables[0].probability(e.log_density(x[None]))[0]
-        want_s = sc.tables[1].probability(s.log_density(x[None]))[0]
+        assert sc.gmms(x) == pytest.approx([e.log_density(z)[0], s.log_density(z)[0]], rel=1e-12)
+        want_e = sc.tables[0].probability(e.log_density(z))[0]
+        want_s = sc.tables[1].probability(s.log_density(z))[0]
         assert p_e == pytest.approx(want_e) and p_s == pytest.approx(want_s)
         assert kappa == pytest.approx((want_e + want_s) / 2)
-        assert scorer("max", k_supp=k_supp)(x)[0] == pytest.approx(max(want_e, want_s))
+        assert scorer("max", k_supp=k_supp, mean=3.0, std=2.0)(x)[0] == pytest.approx(max(want_e, want_s))
 
 
 def test_update_time_management_counts_consecutive_shifted_steps() -> None:
@@ -117,9 +122,14 @@ def test_numpy_inference_matches_torch_and_select_model_picks_one_seed() -> None
     mu, log_std = (t[0, 0].detach().numpy() for t in one(torch.as_tensor(obs)[None, None]))
     mu_stack = policy(torch.as_tensor(obs)[None, None].expand(3, 1, 5))[0][1, 0].detach().numpy()
     np.testing.assert_allclose(mu, mu_stack, rtol=1e-6)
-    got_mu, got_log_std = NumpyPolicy(one).one(obs)
+    actor, unbounded, noise = NumpyPolicy(one), np.full(2, np.inf), np.array([1.0, -2.0])
+    got_mu = actor.act(obs, np.zeros(2), -unbounded, unbounded)
     np.testing.assert_allclose(got_mu, mu, rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(got_log_std, log_std, rtol=1e-4, atol=1e-5)
+    sampled = actor.act(obs, noise, -unbounded, unbounded)
+    np.testing.assert_allclose(sampled, mu + np.exp(log_std) * noise, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(
+        actor.act(obs, noise, -np.full(2, 0.1), np.full(2, 0.1)), np.clip(sampled, -0.1, 0.1)
+    )
     disc = Discriminator(
         n_models=1, obs_dim=5, act_dim=2, hidden=[16, 16], seeds=[0], obs_mean=mean, obs_std=std, clip=0.01
     )

@@ -1,16 +1,18 @@
-"""Inference copies of the networks in numpy float32: far cheaper than torch per call on small batches
-(≈35 µs for the 5×256 policy on one observation, against 115–165 µs in torch)."""
+"""Inference copies of the networks in numpy float32: far cheaper than torch per call on small batches.
+The single-observation policy path is a compiled kernel (≈14 µs for the 5×256 policy in the run loop, against
+≈50 µs through numpy and 115–165 µs in torch)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from rail.models import kernels
 from rail.models.mlp import numpy_forward
 from rail.models.nets import Discriminator, GaussianPolicy
 
 
 class NumpyPolicy:
-    """μ(s) and log σ(s) of every stacked model; `one` is the single-model, single-observation path."""
+    """μ(s) of every stacked model; `act` is the single-model, single-observation path."""
 
     def __init__(self, policy: GaussianPolicy) -> None:
         self.layers = policy.net.numpy_layers()
@@ -18,18 +20,20 @@ class NumpyPolicy:
         self.std = policy.z.std.numpy()
         self.act_dim = policy.act_dim
         self.log_std_min, self.log_std_max = policy.log_std_min, policy.log_std_max
-        self.layers_2d = _fold_zscore(self.layers, self.mean, self.std)
+        folded = _fold_zscore(self.layers, self.mean, self.std)
+        self.row_weights = tuple(np.ascontiguousarray(w, np.float32) for w, _ in folded)
+        self.row_biases = tuple(np.ascontiguousarray(b, np.float32) for _, b in folded)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """obs (N, B, obs_dim) -> action means (N, B, act_dim)."""
         z = ((obs - self.mean) / self.std).astype(np.float32)
         return numpy_forward(self.layers, z)[..., : self.act_dim]
 
-    def one(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(μ, log σ) of model 0 for one observation (obs_dim,)."""
-        out = _forward_2d(self.layers_2d, obs.astype(np.float32))
-        log_std = np.minimum(np.maximum(out[self.act_dim :], self.log_std_min), self.log_std_max)
-        return out[: self.act_dim], log_std
+    def act(self, obs: np.ndarray, noise: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """μ(s) + σ(s)·noise of model 0 for one observation (obs_dim,), clipped to [low, high]: one compiled
+        call (the per-step path)."""
+        out = kernels.mlp_row(obs, self.row_weights, self.row_biases)
+        return kernels.gaussian_action(out, noise, self.log_std_min, self.log_std_max, low, high)
 
 
 class NumpyDiscriminator:

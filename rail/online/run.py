@@ -57,10 +57,8 @@ def choose_action(
     actor: NumpyPolicy, obs: np.ndarray, rng: np.random.Generator, act: Act, low: np.ndarray, high: np.ndarray
 ) -> np.ndarray:
     """a ~ π(·|s) (or μ(s)), clipped to the action space."""
-    mean, log_std = actor.one(obs)
-    if act == "sample":
-        mean = mean + np.exp(log_std) * rng.standard_normal(len(mean))
-    return np.minimum(np.maximum(mean, low), high)
+    noise = rng.standard_normal(actor.act_dim) if act == "sample" else np.zeros(actor.act_dim)
+    return actor.act(obs, noise, low, high)
 
 
 def step_record(

@@ -12,32 +12,35 @@ from typing import Literal
 
 import numpy as np
 
+from rail.models import kernels
 from rail.models.density import GMMDensity, InclusionTable
 
 Combine = Literal["mean", "max"]
 
 
 class _PairedGMM:
-    """log p_E(z) and log p_S(z) of one row in one pass over both mixtures' stacked factors: the per-step
-    path (≈10 µs for the pair, against ≈400 µs per mixture with sklearn's `score_samples` on one row)."""
+    """log p_E(z(s)) and log p_S(z(s)) of one raw observation s in one pass over both mixtures' stacked factors,
+    with the z-score z(s) = (s − mean)/std and the −½ of the exponent folded into them: the per-step path
+    (one compiled call, ≈4 µs for the pair in the run loop, against ≈400 µs per mixture with sklearn's
+    `score_samples` on one row)."""
 
-    def __init__(self, gmms: tuple[GMMDensity, GMMDensity]) -> None:
+    def __init__(self, gmms: tuple[GMMDensity, GMMDensity], mean: np.ndarray, std: np.ndarray) -> None:
         if len({len(g.log_weights) for g in gmms}) != 1:  # equal K keeps the pair one (2, K) block
             gmms = tuple(_pad(g, max(len(h.log_weights) for h in gmms)) for g in gmms)
         prec = np.concatenate([g.precisions_cholesky for g in gmms])  # (2K, d, d)
         means = np.concatenate([g.means for g in gmms])
-        self.d, self.k = means.shape[1], len(gmms[0].log_weights)
-        self.prec = prec.transpose(1, 0, 2).reshape(self.d, -1)  # (d, 2K·d): one matmul per row
-        self.shift = np.einsum("kd,kde->ke", means, prec)  # (2K, d)
+        d, k = means.shape[1], len(gmms[0].log_weights)
         log_det = np.log(np.diagonal(prec, axis1=1, axis2=2)).sum(axis=1)
         log_w = np.concatenate([g.log_weights for g in gmms])
-        self.const = (log_w + log_det - 0.5 * self.d * math.log(2 * math.pi)).reshape(2, self.k)
+        self.const = (log_w + log_det - 0.5 * d * math.log(2 * math.pi)).reshape(2, k)
+        # row k of y = z·P_k − μ_k·P_k, scaled by √½ so that −½‖y‖² is −‖y‖²; z = s/std − mean/std
+        prec = prec * math.sqrt(0.5)
+        flat = prec.transpose(1, 0, 2).reshape(d, -1)  # (d, 2K·d): one matmul per row
+        self.prec = flat / std[:, None]
+        self.shift = np.einsum("kd,kde->ke", means, prec).reshape(-1) + (mean / std) @ flat
 
-    def __call__(self, z: np.ndarray) -> np.ndarray:
-        y = (z @ self.prec).reshape(-1, self.d) - self.shift  # row k: z·P_k − μ_k·P_k
-        log_gauss = self.const - 0.5 * (y * y).sum(axis=1).reshape(2, self.k)
-        top = log_gauss.max(axis=1)
-        return top + np.log(np.exp(log_gauss - top[:, None]).sum(axis=1))
+    def __call__(self, obs: np.ndarray) -> tuple[float, float]:
+        return kernels.paired_log_density(obs, self.prec, self.shift, self.const)
 
 
 def _pad(gmm: GMMDensity, k: int) -> GMMDensity:
@@ -51,7 +54,7 @@ def _pad(gmm: GMMDensity, k: int) -> GMMDensity:
 
 
 class ShiftScorer:
-    """κ, P_E and P_S of a raw observation (z-scored here with the D_O statistics the GMMs were fit on)."""
+    """κ, P_E and P_S of a raw observation (z-scored with the D_O statistics the GMMs were fit on)."""
 
     def __init__(
         self,
@@ -64,15 +67,14 @@ class ShiftScorer:
         obs_std: np.ndarray,
         combine: Combine,
     ) -> None:
-        self.gmms = _PairedGMM((gmm_expert, gmm_supp))
+        mean, std = np.asarray(obs_mean, np.float64), np.asarray(obs_std, np.float64)
+        self.gmms = _PairedGMM((gmm_expert, gmm_supp), mean, std)
         self.tables = (table_expert, table_supp)
-        self.mean, self.std = np.asarray(obs_mean, np.float64), np.asarray(obs_std, np.float64)
         self.combine = combine
 
     def __call__(self, obs: np.ndarray) -> tuple[float, float, float]:
         """(κ, P_E, P_S) of one observation."""
-        z = (obs - self.mean) / self.std
-        log_e, log_s = self.gmms(z)
+        log_e, log_s = self.gmms(obs)
         p_e, p_s = _inclusion(self.tables[0], log_e), _inclusion(self.tables[1], log_s)
         kappa = 0.5 * (p_e + p_s) if self.combine == "mean" else max(p_e, p_s)
         return kappa, p_e, p_s
