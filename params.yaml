@@ -49,8 +49,9 @@ discriminator:
   log_every: 500
 
 policy:
-  methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-normalize]   # NAME-WEIGHTING: rail with another weighting
-  weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample
+  methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-normalize, rail-capped]   # NAME-WEIGHTING: rail with another weighting
+  weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample | capped
+  weight_cap: 10.0          # capped (an option, not the paper): minibatches drawn in proportion to min(w, cap)
   steps: 30000
   batch_size: 64
   lr: 5.0e-4

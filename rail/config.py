@@ -144,7 +144,7 @@ class DiscriminatorConfig:
 
 
 POLICY_METHODS = ("bc-expert", "bc-all", "iswbc", "rail")
-WEIGHTINGS = ("multiply", "normalize", "sample")
+WEIGHTINGS = ("multiply", "normalize", "sample", "capped")
 
 
 def split_method(method: str) -> tuple[str, str | None]:
@@ -162,7 +162,8 @@ class PolicyConfig:
     methods: list[str] = field(
         default_factory=lambda: list(POLICY_METHODS)
     )  # `NAME-WEIGHTING` = ablation row
-    weighting: Literal["multiply", "normalize", "sample"] = "sample"  # [decision] how w enters weighted BC
+    weighting: Literal["multiply", "normalize", "sample", "capped"] = "sample"  # [decision] how w enters BC
+    weight_cap: float = 10.0  # `capped` (not the paper): minibatches drawn ∝ min(w, cap) instead of ∝ w
     steps: int = 30_000
     batch_size: int = 64
     lr: float = 5e-4
@@ -185,6 +186,7 @@ class PolicyConfig:
                 f"unknown weighting in {m!r}; expected one of {list(WEIGHTINGS)}",
             )
         _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
+        _check(self.weight_cap > 0, "weight_cap", "must be > 0")
 
 
 @dataclass(frozen=True)

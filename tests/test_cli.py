@@ -27,7 +27,7 @@ demos:
   train: {total_steps: 200, learning_starts: 100, checkpoints: 2, eval_episodes: 1}
 density: {helper_steps: 50, components: [1, 2]}
 discriminator: {methods: [rail, iswbc], steps: 60, log_every: 20}
-policy: {steps: 50, methods: [bc-expert, bc-all, iswbc, rail, rail-multiply]}
+policy: {steps: 50, methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-capped]}
 evaluate: {episodes: 1, sigmas: [0.0, 0.1], noise_spaces: [std, raw]}
 online:
   methods: [rail, rail-noutm, bc-online, frozen]
@@ -154,6 +154,7 @@ def test_dvc_repro_runs_the_whole_pipeline(tmp_path: Path) -> None:
         "iswbc",
         "rail",
         "rail-multiply",
+        "rail-capped",
     }
     report = (work / "reports" / "offline.md").read_text()
     assert "RAIL (paper)" in report and "| Hopper-v5 | 0.1 |" in report

@@ -52,6 +52,8 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
     weights = None
     if base in ("rail", "iswbc"):
         weights = load_weights(env_id, base, data.fingerprint, len(params.seeds))[:, rows]
+        if weighting == "capped":  # fewer repeats of the rows the discriminator is surest of
+            weights = np.minimum(weights, cfg.weight_cap)
     policy = GaussianPolicy(
         n_models=len(params.seeds),
         obs_dim=data.obs.shape[1],
@@ -64,7 +66,11 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
         log_std_max=cfg.log_std_max,
     )
     settings = BCSettings(
-        steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, weighting=weighting, log_every=cfg.log_every
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.lr,
+        weighting="sample" if weighting == "capped" else weighting,
+        log_every=cfg.log_every,
     )
     log = train_bc(
         policy,
