@@ -49,9 +49,10 @@ discriminator:
   log_every: 500
 
 policy:
-  methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-normalize, rail-capped]   # NAME-WEIGHTING: rail with another weighting
-  weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample | capped
+  methods: [bc-expert, bc-all, iswbc, rail, rail-multiply, rail-normalize, rail-capped, rail-filter]   # NAME-WEIGHTING: rail with another weighting
+  weighting: sample         # [decision] how w = d/(1-d) enters BC: multiply | normalize | sample | capped | filter
   weight_cap: 10.0          # capped (an option, not the paper): minibatches drawn in proportion to min(w, cap)
+  filter_d: 0.5             # filter (an option, not the paper): minibatches drawn uniformly from the rows with d > filter_d
   steps: 30000
   batch_size: 64
   lr: 5.0e-4

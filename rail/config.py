@@ -144,7 +144,7 @@ class DiscriminatorConfig:
 
 
 POLICY_METHODS = ("bc-expert", "bc-all", "iswbc", "rail")
-WEIGHTINGS = ("multiply", "normalize", "sample", "capped")
+WEIGHTINGS = ("multiply", "normalize", "sample", "capped", "filter")
 
 
 def split_method(method: str) -> tuple[str, str | None]:
@@ -162,8 +162,9 @@ class PolicyConfig:
     methods: list[str] = field(
         default_factory=lambda: list(POLICY_METHODS)
     )  # `NAME-WEIGHTING` = ablation row
-    weighting: Literal["multiply", "normalize", "sample", "capped"] = "sample"  # [decision] how w enters BC
+    weighting: Literal["multiply", "normalize", "sample", "capped", "filter"] = "sample"  # [decision] w in BC
     weight_cap: float = 10.0  # `capped` (not the paper): minibatches drawn ∝ min(w, cap) instead of ∝ w
+    filter_d: float = 0.5  # `filter` (not the paper): minibatches drawn uniformly from the rows with d > this
     steps: int = 30_000
     batch_size: int = 64
     lr: float = 5e-4
@@ -187,6 +188,7 @@ class PolicyConfig:
             )
         _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
         _check(self.weight_cap > 0, "weight_cap", "must be > 0")
+        _check(0 < self.filter_d < 1, "filter_d", "must be in (0, 1)")
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 import torch
 
+from rail.errors import RailError
 from rail.methods.bc import IndexSampler
-from rail.methods.losses import bc_weights, disc_loss, eta_hat, reg_lambda, reg_loss, weighted_nll
+from rail.methods.losses import (
+    bc_weights,
+    disc_loss,
+    eta_hat,
+    reg_lambda,
+    reg_loss,
+    sampling_weights,
+    weighted_nll,
+)
 from rail.models.nets import Discriminator
 
 
@@ -73,6 +82,24 @@ def test_weights_and_their_three_uses() -> None:
     assert float(weighted_nll(nll, 2 * w, "normalize")) == pytest.approx(7 / 3)  # invariant to the scale of w
     assert float(weighted_nll(nll, w, "sample")) == pytest.approx(2.0)
     assert float(weighted_nll(nll, None, "multiply")) == pytest.approx(2.0)
+
+
+def test_sampling_weights_of_the_two_options() -> None:
+    w = bc_weights(
+        np.array([[0.5, 0.99, 0.01, 0.75], [0.9, 0.2, 0.6, 0.4]])
+    )  # [[1, 99, 1/99, 3], [9, ¼, 1.5, ⅔]]
+    np.testing.assert_array_equal(sampling_weights(w, "sample", cap=2.0, filter_d=0.5), w)
+    np.testing.assert_allclose(
+        sampling_weights(w, "capped", cap=2.0, filter_d=0.5), [[1, 2, 1 / 99, 2], [2, 0.25, 1.5, 2 / 3]]
+    )
+    np.testing.assert_array_equal(
+        sampling_weights(w, "filter", cap=2.0, filter_d=0.5), [[0, 1, 0, 1], [1, 0, 1, 0]]
+    )
+    np.testing.assert_array_equal(
+        sampling_weights(w, "filter", cap=2.0, filter_d=0.7), [[0, 1, 0, 1], [1, 0, 0, 0]]
+    )
+    with pytest.raises(RailError, match="accepts no row"):
+        sampling_weights(w, "filter", cap=2.0, filter_d=0.995)
 
 
 def test_sampling_draws_rows_in_proportion_to_their_weight() -> None:

@@ -10,6 +10,8 @@ import math
 import numpy as np
 import torch
 
+from rail.errors import RailError
+
 
 def eta_hat(log_p_expert: np.ndarray, log_p_supp: np.ndarray) -> np.ndarray:
     """η̂ = p_E / (p_E + p_S) = sigmoid(log p_E − log p_S), in float64 and never through exp(log p)."""
@@ -46,6 +48,22 @@ def bc_weights(d: np.ndarray) -> np.ndarray:
     """w = d / (1 − d), from a clipped discriminator output (so w lies in [1/99, 99])."""
     d = np.asarray(d, np.float64)
     return d / (1.0 - d)
+
+
+def sampling_weights(w: np.ndarray, weighting: str, *, cap: float, filter_d: float) -> np.ndarray:
+    """What BC minibatches are drawn in proportion to, per model (rows of w): w itself for `sample` (the paper)
+    and the two options: min(w, cap) for `capped`, and for `filter` 1 on the rows the discriminator accepts
+    (d > filter_d, i.e. w > filter_d/(1 − filter_d)) and 0 elsewhere."""
+    if weighting == "capped":
+        return np.minimum(w, cap)
+    if weighting == "filter":
+        accepted = (w > filter_d / (1.0 - filter_d)).astype(np.float64)
+        if not accepted.any(axis=-1).all():
+            raise RailError(
+                f"policy.filter_d = {filter_d}: some seed's discriminator accepts no row (d > filter_d); lower it"
+            )
+        return accepted
+    return w
 
 
 def weighted_nll(nll: torch.Tensor, w: torch.Tensor | None, mode: str) -> torch.Tensor:

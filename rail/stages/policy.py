@@ -13,7 +13,7 @@ from rail.errors import RailError
 from rail.io import atomic_dir
 from rail.methods.bc import BCSettings, train_bc
 from rail.methods.density import DensityModel
-from rail.methods.losses import bc_weights
+from rail.methods.losses import bc_weights, sampling_weights
 from rail.models.nets import GaussianPolicy, save_model
 from rail.paths import demos_dir, density_dir, discriminator_dir, policy_dir
 from rail.telemetry.tables import write_tsv
@@ -52,8 +52,8 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
     weights = None
     if base in ("rail", "iswbc"):
         weights = load_weights(env_id, base, data.fingerprint, len(params.seeds))[:, rows]
-        if weighting == "capped":  # fewer repeats of the rows the discriminator is surest of
-            weights = np.minimum(weights, cfg.weight_cap)
+        if weighting in ("capped", "filter"):
+            weights = sampling_weights(weights, weighting, cap=cfg.weight_cap, filter_d=cfg.filter_d)
     policy = GaussianPolicy(
         n_models=len(params.seeds),
         obs_dim=data.obs.shape[1],
@@ -69,7 +69,7 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
         steps=cfg.steps,
         batch_size=cfg.batch_size,
         lr=cfg.lr,
-        weighting="sample" if weighting == "capped" else weighting,
+        weighting="sample" if weighting in ("capped", "filter") else weighting,
         log_every=cfg.log_every,
     )
     log = train_bc(
