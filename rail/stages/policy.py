@@ -49,11 +49,12 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
     density.check(data, density_path)
     train = ~density.holdout
     rows = np.flatnonzero(train & data.is_expert) if base == "bc-expert" else np.flatnonzero(train)
-    weights = None
+    weights, bc_mode = None, weighting
     if base in ("rail", "iswbc"):
         weights = load_weights(env_id, base, data.fingerprint, len(params.seeds))[:, rows]
-        if weighting in ("capped", "filter"):
+        if weighting in ("capped", "filter"):  # both draw minibatches ∝ transformed weights
             weights = sampling_weights(weights, weighting, cap=cfg.weight_cap, filter_d=cfg.filter_d)
+            bc_mode = "sample"
     policy = GaussianPolicy(
         n_models=len(params.seeds),
         obs_dim=data.obs.shape[1],
@@ -66,11 +67,7 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
         log_std_max=cfg.log_std_max,
     )
     settings = BCSettings(
-        steps=cfg.steps,
-        batch_size=cfg.batch_size,
-        lr=cfg.lr,
-        weighting="sample" if weighting in ("capped", "filter") else weighting,
-        log_every=cfg.log_every,
+        steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, weighting=bc_mode, log_every=cfg.log_every
     )
     log = train_bc(
         policy,
