@@ -60,6 +60,7 @@ policy:
   log_std_min: -5.0
   log_std_max: 2.0
   log_every: 1000
+  precision: float32        # bfloat16 (an option, not the paper): matmuls under CPU autocast, faster for many seeds
 
 evaluate:
   sigmas: [0.0, 0.05, 0.1, 0.2]

@@ -37,6 +37,8 @@ def main() -> None:
         for part in parents:
             node = node[part]
         node[leaf] = yaml.safe_load(value)
+    zoo = params["demos"]["zoo"]  # the variant runs two folders down: keep a relative agents folder valid
+    zoo["agents_dir"] = str((ROOT / zoo["agents_dir"]).resolve())
     work = ROOT / "ablations" / args.name
     (work / "data").mkdir(parents=True, exist_ok=True)
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))

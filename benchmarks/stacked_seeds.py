@@ -2,7 +2,8 @@
 
 One update = a minibatch of 64 per seed, Gaussian NLL of the 5x256 policy, backward, fused Adam step.
 Baseline: one seed as an ordinary `nn.Sequential` of `nn.Linear` with fused Adam (the best of 1 and 2 threads).
-Stacked: `GaussianPolicy` with N seeds in (N, in, out) weights, one `baddbmm` per layer, per-seed indices.
+Stacked: `GaussianPolicy` with N seeds in (N, in, out) weights, one `baddbmm` per layer, per-seed indices;
+bfloat16: its matmuls under CPU autocast (`policy.precision`).
 
     .venv/bin/python benchmarks/stacked_seeds.py [--steps 300]
 """
@@ -11,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -59,30 +62,48 @@ def plain_one_seed(steps: int) -> float:
     return time_steps(step, steps)
 
 
-def stacked(n: int, steps: int) -> float:
+def stacked_step(n: int, first_seed: int = 0, precision: str = "float32") -> Callable[[], None]:
     obs, act = data()
     policy = GaussianPolicy(
         n_models=n,
         obs_dim=OBS,
         act_dim=ACT,
         hidden=[256] * 5,
-        seeds=list(range(n)),
+        seeds=list(range(first_seed, first_seed + n)),
         obs_mean=np.zeros(OBS),
         obs_std=np.ones(OBS),
         log_std_min=-5,
         log_std_max=2,
     )
     optimiser = torch.optim.Adam(policy.parameters(), lr=5e-4, fused=True)
-    sample = IndexSampler(n, ROWS, None, torch.Generator().manual_seed(0))
+    sample = IndexSampler(n, ROWS, None, torch.Generator().manual_seed(first_seed))
 
     def step() -> None:
         idx = sample(BATCH)
-        loss = weighted_nll(-policy.log_prob(obs[idx], act[idx]), None, "sample")
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16"):
+            mean, log_std = policy(obs[idx])
+        loss = weighted_nll(-gaussian_log_prob(act[idx], mean.float(), log_std.float()), None, "sample")
         optimiser.zero_grad(set_to_none=True)
         loss.sum().backward()
         optimiser.step()
 
-    return time_steps(step, steps)
+    return step
+
+
+def stacked(n: int, steps: int, precision: str = "float32") -> float:
+    return time_steps(stacked_step(n, precision=precision), steps)
+
+
+def stacked_on_threads(n: int, workers: int, steps: int) -> float:
+    """n seeds split into `workers` stacks, each stepped on its own Python thread (torch frees the GIL)."""
+    halves = [stacked_step(n // workers, k * (n // workers)) for k in range(workers)]
+    with ThreadPoolExecutor(workers) as pool:
+
+        def step() -> None:
+            for future in [pool.submit(h) for h in halves]:
+                future.result()
+
+        return time_steps(step, steps)
 
 
 def main() -> None:
@@ -95,12 +116,17 @@ def main() -> None:
         rows.append(("plain nn.Sequential, 1 seed", threads, 1, plain_one_seed(args.steps)))
         for n in (1, 3, 5, 10):
             rows.append((f"stacked, {n} seeds", threads, n, stacked(n, args.steps)))
+        for n in (1, 10):
+            rows.append((f"stacked, {n} seeds, bfloat16", threads, n, stacked(n, args.steps, "bfloat16")))
+    torch.set_num_threads(1)
+    rows.append(("stacked, 2 x 5 seeds on 2 threads", 1, 10, stacked_on_threads(10, 2, args.steps)))
     baseline = min(r[3] for r in rows if r[0].startswith("plain"))
-    print(f"{'variant':30s} threads  ms/update  x one seed  seed-updates/s")
+    print(f"{'variant':36s} threads  ms/update  x one seed  seed-updates/s")
     for name, threads, n, t in rows:
-        print(f"{name:30s} {threads:7d}  {t * 1e3:9.2f}  {t / baseline:10.2f}  {n / t:14.0f}")
-    best10 = min(r[3] for r in rows if r[2] == 10 and r[0].startswith("stacked"))
-    print(f"10 seeds stacked: {best10 / baseline:.2f}x the wall time of one seed (serial: 10x)")
+        print(f"{name:36s} {threads:7d}  {t * 1e3:9.2f}  {t / baseline:10.2f}  {n / t:14.0f}")
+    for suffix in ("", ", bfloat16"):
+        best10 = min(r[3] for r in rows if r[0] == f"stacked, 10 seeds{suffix}")
+        print(f"10 seeds stacked{suffix}: {best10 / baseline:.2f}x the wall time of one seed (serial: 10x)")
 
 
 if __name__ == "__main__":

@@ -119,3 +119,19 @@ def test_evaluation_gives_every_seed_the_same_episodes() -> None:
     assert not np.array_equal(returns[0], returns[2])
     np.testing.assert_array_equal(returns, evaluate_policy(policy, "Hopper-v5", sigma=0.1, **kw))
     assert not np.array_equal(returns, evaluate_policy(policy, "Hopper-v5", sigma=0.0, **kw))
+
+
+def test_bfloat16_training_follows_float32_closely() -> None:
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(400, 4)).astype(np.float32)
+    action = np.tanh(obs[:, :2] @ np.array([[0.8, -0.3], [0.2, 0.5]], np.float32))
+    losses, weights = {}, {}
+    for precision in ("float32", "bfloat16"):
+        policy = small_policy(4, 2, 32, [0, 1])
+        settings = BCSettings(300, 32, 3e-3, "sample", log_every=100, precision=precision)
+        log = train_bc(policy, obs, action, weights=None, settings=settings, seed=0, desc="test")
+        losses[precision] = np.array([row["loss"] for row in log])
+        weights[precision] = policy.net.numpy_layers()[0][0]
+    assert losses["float32"][-1] < losses["float32"][0] - 1.0  # it learns
+    np.testing.assert_allclose(losses["bfloat16"], losses["float32"], atol=0.1)
+    assert not np.array_equal(weights["bfloat16"], weights["float32"])  # autocast did run

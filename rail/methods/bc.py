@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from rail.errors import RailError
 from rail.methods.losses import weighted_nll
-from rail.models.nets import GaussianPolicy
+from rail.models.nets import GaussianPolicy, gaussian_log_prob
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class BCSettings:
     lr: float
     weighting: str  # multiply | normalize | sample (ignored without weights)
     log_every: int = 1000
+    precision: str = "float32"  # bfloat16: the net's matmuls under CPU autocast; weights, loss, Adam fp32
 
 
 class IndexSampler:
@@ -69,7 +70,9 @@ def train_bc(
     running = torch.zeros(n)
     for step in tqdm(range(1, settings.steps + 1), desc=desc, unit="step", leave=False, mininterval=2.0):
         idx = sample(settings.batch_size)
-        nll = -policy.log_prob(obs_t[idx], act_t[idx])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.precision == "bfloat16"):
+            mean, log_std = policy(obs_t[idx])
+        nll = -gaussian_log_prob(act_t[idx], mean.float(), log_std.float())
         w = w_t[rows, idx] if w_t is not None and settings.weighting != "sample" else None
         loss = weighted_nll(nll, w, settings.weighting)
         optimiser.zero_grad(set_to_none=True)

@@ -67,7 +67,12 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
         log_std_max=cfg.log_std_max,
     )
     settings = BCSettings(
-        steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, weighting=bc_mode, log_every=cfg.log_every
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.lr,
+        weighting=bc_mode,
+        log_every=cfg.log_every,
+        precision=cfg.precision,
     )
     log = train_bc(
         policy,
