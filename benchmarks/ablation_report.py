@@ -38,6 +38,7 @@ VARIANTS = {
     "gmm-k2": "GMM K = 2",
     "gmm-k32": "GMM K = 32",
     "seeds10-k32": "GMM K = 32 at 10 seeds",
+    "seeds10-k32-filter": "GMM K = 32 with the filter option, 10 seeds",
     "seeds10-bf16": "policy.precision = bfloat16 at 10 seeds (speed option)",
     "filter-d0.2": "filter threshold d > 0.2",
     "filter-d0.8": "filter threshold d > 0.8",
