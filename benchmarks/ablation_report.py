@@ -93,7 +93,10 @@ def load_runs(folder: Path, variant: str) -> list[Run]:
                 seeds=tuple(params["seeds"]),
                 steps=int(params["policy"]["steps"]),
                 data_key=json.dumps(
-                    [params["demos"]["supplementary_transitions"], params["policy"].get("precision")],
+                    [
+                        params["demos"]["supplementary_transitions"],
+                        params["policy"].get("precision", "float32"),
+                    ],
                     sort_keys=True,
                 ),
                 scores={
