@@ -156,12 +156,12 @@ def held_out_curve(tsv: Path) -> tuple[float, int, float]:
 
 def diagnostics(variant: str, folder: Path) -> list[str] | None:
     """The density and discriminator summaries, for variants that trained their own."""
-    density_dir, disc_dir = folder / "data" / "density", folder / "data" / "discriminator"
-    if density_dir.is_symlink() and disc_dir.is_symlink() and variant != ".":
+    disc_dir = folder / "data" / "discriminator"
+    if disc_dir.is_symlink():  # reused from another run, which has its own row
         return None
-    density = json.loads((density_dir / ENV / "summary.json").read_text())
+    density = json.loads((folder / "data" / "density" / ENV / "summary.json").read_text())
     disc = json.loads((disc_dir / ENV / "rail" / "summary.json").read_text())
-    tsv = (folder if not disc_dir.is_symlink() else ROOT) / "metrics" / "discriminator" / ENV / "rail.tsv"
+    tsv = folder / "metrics" / "discriminator" / ENV / "rail.tsv"
     best, best_step, final = held_out_curve(tsv)
     eta, k_e, k_s = density["eta"], density["expert"]["gmm"], density["supp"]["gmm"]
     return [

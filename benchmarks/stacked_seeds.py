@@ -81,8 +81,7 @@ def stacked_step(n: int, first_seed: int = 0, precision: str = "float32") -> Cal
     def step() -> None:
         idx = sample(BATCH)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16"):
-            mean, log_std = policy(obs[idx])
-        loss = weighted_nll(-gaussian_log_prob(act[idx], mean.float(), log_std.float()), None, "sample")
+            loss = weighted_nll(-policy.log_prob(obs[idx], act[idx]), None, "sample")
         optimiser.zero_grad(set_to_none=True)
         loss.sum().backward()
         optimiser.step()

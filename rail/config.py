@@ -172,7 +172,7 @@ class PolicyConfig:
     log_std_min: float = -5.0
     log_std_max: float = 2.0
     log_every: int = 1000
-    # bfloat16 (an option, not the paper): the policy's matmuls under CPU autocast, ≈ 1.6× faster for 10
+    # bfloat16 (an option, not the paper): the policy's matmuls under CPU autocast, 1.4–2× faster for 10
     # stacked seeds on a CPU with AVX512-BF16 (benchmarks/README.md); weights, loss and Adam stay float32
     precision: Literal["float32", "bfloat16"] = "float32"
 

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from rail.errors import RailError
 from rail.methods.losses import weighted_nll
-from rail.models.nets import GaussianPolicy, gaussian_log_prob
+from rail.models.nets import GaussianPolicy
 
 
 @dataclass(frozen=True)
@@ -71,8 +71,7 @@ def train_bc(
     for step in tqdm(range(1, settings.steps + 1), desc=desc, unit="step", leave=False, mininterval=2.0):
         idx = sample(settings.batch_size)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.precision == "bfloat16"):
-            mean, log_std = policy(obs_t[idx])
-        nll = -gaussian_log_prob(act_t[idx], mean.float(), log_std.float())
+            nll = -policy.log_prob(obs_t[idx], act_t[idx])
         w = w_t[rows, idx] if w_t is not None and settings.weighting != "sample" else None
         loss = weighted_nll(nll, w, settings.weighting)
         optimiser.zero_grad(set_to_none=True)

@@ -68,9 +68,9 @@ class GaussianPolicy(nn.Module):
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """log π(a|s), (N, B)."""
+        """log π(a|s), (N, B), in float32 even when the network ran under bfloat16 autocast."""
         mean, log_std = self(obs)
-        return gaussian_log_prob(action, mean, log_std)
+        return gaussian_log_prob(action, mean.float(), log_std.float())
 
 
 def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
