@@ -1,8 +1,10 @@
-"""Shared fixtures: a single-threaded torch, the agents folder (skipping where it is absent), tiny configs."""
+"""Shared fixtures: a single-threaded torch, the agents folder (skipping where it is absent), tiny configs,
+a two-node Ray cluster."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -58,3 +60,13 @@ def small_policy(
         log_std_min=-5,
         log_std_max=2,
     )
+
+
+@pytest.fixture(scope="session")
+def ray_cluster() -> Iterator[str]:
+    """The address of a real two-node Ray cluster on this machine (1 CPU per node), stopped after the session."""
+    pytest.importorskip("ray", reason="needs the ray package (pip install -r requirements.lock)")
+    from tests.ray_cluster import two_node_cluster
+
+    with two_node_cluster() as address:
+        yield address
