@@ -6,7 +6,7 @@ PYTHON ?= python3.11
 export DVC_NO_ANALYTICS := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: install test run lint clean-venv
+.PHONY: install test run paper lint clean-venv
 
 install: $(STAMP)
 
@@ -22,6 +22,11 @@ test: $(STAMP)
 
 run: $(STAMP)
 	PATH=$(BIN):$$PATH $(BIN)/dvc repro
+
+# The paper grid (paper.yaml): hours; computes only the cells missing from results/paper, on Ray tasks
+# (an embedded local instance, or the cluster at RAY_ADDRESS). `rail paper --plan` says what is left.
+paper: $(STAMP)
+	PATH=$(BIN):$$PATH RAIL_EXECUTOR=$${RAIL_EXECUTOR:-ray} $(BIN)/dvc repro paper/dvc.yaml
 
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

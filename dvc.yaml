@@ -52,6 +52,7 @@ stages:
       - rail/models
       - rail/methods/discriminator.py
       - rail/methods/losses.py
+      - rail/methods/offline
       - rail/stages/discriminator.py
     params:
       - seeds
@@ -79,6 +80,7 @@ stages:
       - rail/models
       - rail/methods/bc.py
       - rail/methods/losses.py
+      - rail/methods/offline
       - rail/stages/policy.py
     params:
       - seeds

@@ -73,6 +73,19 @@ def _online_report(args: argparse.Namespace) -> str:
     return run_online_report(_params(args))
 
 
+def _paper(args: argparse.Namespace) -> str:
+    from rail.stages.paper import run_paper
+
+    return run_paper(
+        _params(args),
+        args.paper,
+        executor=args.executor,
+        envs=args.envs.split(",") if args.envs else None,
+        plan_only=args.plan,
+        report_only=args.report_only,
+    )
+
+
 def _audit(args: argparse.Namespace) -> str:
     from rail.stages.audit import run_audit
 
@@ -145,6 +158,23 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--seed", type=int, required=True, help="the offline seed to deploy (one of 'seeds')")
     stage("kappa-sweep", _kappa_sweep, "the grid search of the shift threshold κ_TH (rail online runs)")
     stage("online-report", _online_report, "metrics/online.json, reports/online.md and curves", env=False)
+    paper = stage(
+        "paper",
+        _paper,
+        "the paper grid: compute its missing cells (stored in results/paper), then reports/paper.md",
+        env=False,
+    )
+    paper.add_argument("--paper", default="paper.yaml", help="the grid's settings (default: paper.yaml)")
+    paper.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default=os.environ.get("RAIL_EXECUTOR", "local"),
+        help="local: in this process; ray: Ray tasks (an embedded instance, or the cluster at RAY_ADDRESS). "
+        "Default: $RAIL_EXECUTOR or local",
+    )
+    paper.add_argument("--envs", help="only these envs of paper.yaml, comma-separated")
+    paper.add_argument("--plan", action="store_true", help="print done / missing cells and the time left")
+    paper.add_argument("--report-only", action="store_true", help="write the report from stored cells")
     audit = stage(
         "audit",
         _audit,

@@ -209,14 +209,18 @@ class DensityConfig:
         _check(0 < self.inclusion_alpha <= 1, "inclusion_alpha", "must be in (0, 1]")
 
 
-DISC_METHODS = ("rail", "iswbc")
+def _offline_methods() -> Any:
+    """The method registry (imported late: its modules import this one)."""
+    from rail.methods import offline
+
+    return offline
 
 
 @dataclass(frozen=True)
 class DiscriminatorConfig:
     """The `discriminator` stage: d_φ for each weighted method, one per seed."""
 
-    methods: list[str] = field(default_factory=lambda: list(DISC_METHODS))
+    methods: list[str] = field(default_factory=lambda: ["rail", "iswbc"])  # methods that train their own
     steps: int = 20_000
     batch_size: int = 64
     lr: float = 5e-4
@@ -229,10 +233,10 @@ class DiscriminatorConfig:
     log_every: int = 500
 
     def __post_init__(self) -> None:
+        registry = _offline_methods()
         for m in self.methods:
-            _check(
-                m in DISC_METHODS, "methods", f"unknown method {m!r}; expected one of {list(DISC_METHODS)}"
-            )
+            _check(m in registry.method_names(), "methods", f"unknown method {m!r}")
+            _check(registry.trains_discriminator(m), "methods", f"method {m!r} trains no discriminator")
         _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
         _check(0 < self.clip < 0.5, "clip", "must be in (0, 0.5)")
         _check(
@@ -242,25 +246,12 @@ class DiscriminatorConfig:
         )
 
 
-POLICY_METHODS = ("bc-expert", "bc-all", "iswbc", "rail")
-WEIGHTINGS = ("multiply", "normalize", "sample", "capped", "filter")
-
-
-def split_method(method: str) -> tuple[str, str | None]:
-    """`rail-multiply` -> ("rail", "multiply"); a plain name uses the configured weighting."""
-    for weighting in WEIGHTINGS:
-        if method.endswith(f"-{weighting}"):
-            return method[: -len(weighting) - 1], weighting
-    return method, None
-
-
 @dataclass(frozen=True)
 class PolicyConfig:
     """The `policy` stage: every method trained on the same data and budget, seeds stacked."""
 
-    methods: list[str] = field(
-        default_factory=lambda: list(POLICY_METHODS)
-    )  # `NAME-WEIGHTING` = ablation row
+    # modules of rail.methods.offline; `NAME-WEIGHTING` = NAME with another weighting (an ablation row)
+    methods: list[str] = field(default_factory=lambda: ["bc-expert", "bc-all", "iswbc", "rail"])
     weighting: Literal["multiply", "normalize", "sample", "capped", "filter"] = "sample"  # [decision] w in BC
     weight_cap: float = 10.0  # `capped` (not the paper): minibatches drawn ∝ min(w, cap) instead of ∝ w
     filter_d: float = 0.5  # `filter` (not the paper): minibatches drawn uniformly from the rows with d > this
@@ -276,17 +267,19 @@ class PolicyConfig:
     precision: Literal["float32", "bfloat16"] = "float32"
 
     def __post_init__(self) -> None:
+        registry = _offline_methods()
         for m in self.methods:
-            base, weighting = split_method(m)
+            base, weighting = registry.split_method(m)
             _check(
-                base in POLICY_METHODS,
+                base in registry.method_names(),
                 "methods",
-                f"unknown method {m!r}; expected one of {list(POLICY_METHODS)}",
+                f"unknown method {m!r}; expected one of {registry.method_names()} (or NAME-WEIGHTING, "
+                f"WEIGHTING one of {list(registry.WEIGHTINGS)})",
             )
             _check(
-                weighting is None or weighting in WEIGHTINGS,
+                weighting is None or registry.needs_discriminator(m) is not None,
                 "methods",
-                f"unknown weighting in {m!r}; expected one of {list(WEIGHTINGS)}",
+                f"{m!r}: method {base!r} has no discriminator weights to weight by",
             )
         _check(self.steps >= 1 and self.batch_size >= 1, "steps", "steps and batch_size must be >= 1")
         _check(self.weight_cap > 0, "weight_cap", "must be > 0")
@@ -403,11 +396,11 @@ class Params:
             "must list distinct seeds",
         )
         for method in self.policy.methods:
-            base, _ = split_method(method)
+            disc = _offline_methods().needs_discriminator(method)
             _check(
-                base not in DISC_METHODS or base in self.discriminator.methods,
+                disc is None or disc in self.discriminator.methods,
                 "policy.methods",
-                f"{method!r} needs the {base!r} discriminator; add {base!r} to discriminator.methods",
+                f"{method!r} needs the {disc!r} discriminator; add {disc!r} to discriminator.methods",
             )
         if self.online.methods:  # every online run starts from the offline rail policy and discriminator
             _check(

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from rail.envs import NoiseSpace, ObservationNoise, episode_seed, make_env
+from rail.config import EvaluateConfig
+from rail.envs import NoiseSpace, ObservationNoise, d4rl_score, episode_seed, make_env
 from rail.models.nets import GaussianPolicy
 from rail.models.numpy_nets import NumpyPolicy
 
@@ -49,3 +50,29 @@ def evaluate_policy(
                     alive[k, e] = False
                     bar.update(1)
     return returns
+
+
+def evaluate_protocol(
+    policy: GaussianPolicy, env_id: str, cfg: EvaluateConfig, obs_std: np.ndarray, desc: str = ""
+) -> dict[str, dict[str, dict[str, list]]]:
+    """Returns and D4RL scores (seeds × episodes) of every noise space × σ of the protocol:
+    {space: {"sigma=σ": {"returns": ..., "scores": ...}}}."""
+    results: dict[str, dict[str, dict[str, list]]] = {}
+    for space in cfg.noise_spaces:
+        results[space] = {}
+        for sigma in cfg.sigmas:
+            returns = evaluate_policy(
+                policy,
+                env_id,
+                sigma=sigma,
+                space=space,  # type: ignore[arg-type]
+                obs_std=obs_std,
+                episodes=cfg.episodes,
+                seed=cfg.seed,
+                desc=f"{desc} {space} σ={sigma}",
+            )
+            results[space][f"sigma={sigma}"] = {
+                "returns": returns.round(3).tolist(),
+                "scores": np.round(d4rl_score(env_id, returns), 3).tolist(),
+            }
+    return results

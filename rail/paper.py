@@ -42,3 +42,25 @@ REGULARISER = {
 
 # Which of our methods the paper's columns correspond to.
 OURS_TO_PAPER = {"bc-expert": "BC", "rail": "RAIL"}
+
+# Tables "supplementary demo type" (RAIL, D4RL score, mean (± as printed)): σ -> set -> env -> score.
+COVERAGE = {
+    0.05: {
+        "ME": {"Hopper-v5": 79.52, "HalfCheetah-v5": 85.33, "Walker2d-v5": 78.74, "Ant-v5": 61.15},
+        "ME+M": {"Hopper-v5": 82.99, "HalfCheetah-v5": 86.19, "Walker2d-v5": 81.52, "Ant-v5": 64.08},
+        "ME+M+MR": {"Hopper-v5": 84.30, "HalfCheetah-v5": 88.97, "Walker2d-v5": 84.97, "Ant-v5": 66.17},
+        "ME+M+MR+R": {"Hopper-v5": 85.30, "HalfCheetah-v5": 89.27, "Walker2d-v5": 86.19, "Ant-v5": 68.20},
+    },
+    0.2: {
+        "ME": {"Hopper-v5": 12.62, "HalfCheetah-v5": 5.86, "Walker2d-v5": 11.32, "Ant-v5": 3.32},
+        "ME+M": {"Hopper-v5": 44.86, "HalfCheetah-v5": 27.77, "Walker2d-v5": 34.98, "Ant-v5": 11.28},
+        "ME+M+MR": {"Hopper-v5": 55.47, "HalfCheetah-v5": 33.62, "Walker2d-v5": 41.01, "Ant-v5": 22.22},
+        "ME+M+MR+R": {"Hopper-v5": 62.19, "HalfCheetah-v5": 49.57, "Walker2d-v5": 48.60, "Ant-v5": 38.68},
+    },
+}
+
+# Table "learning stability" (σ = 0.2, mean L1 between return and its EMA): method -> env -> value.
+STABILITY = {
+    "GAIL": {"Hopper-v5": 6.4, "HalfCheetah-v5": 9.2, "Walker2d-v5": 7.1, "Ant-v5": 10.1},
+    "RAIL": {"Hopper-v5": 3.5, "HalfCheetah-v5": 5.4, "Walker2d-v5": 4.9, "Ant-v5": 14.8},
+}

@@ -13,9 +13,23 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from rail.config import DiscriminatorConfig
+from rail.data.offline import OfflineData
+from rail.envs import episode_seed
 from rail.errors import RailError
-from rail.methods.losses import disc_loss, reg_lambda, reg_loss
+from rail.methods.density import DensityModel
+from rail.methods.losses import bc_weights, disc_loss, reg_lambda, reg_loss
 from rail.models.nets import Discriminator
+
+MAX_EVAL_ROWS = 5000  # held-out rows per side the log measures on
+
+
+@dataclass(frozen=True)
+class DiscLoss:
+    """What a method adds to L_disc (its module's `discriminator_loss`)."""
+
+    regularise: bool  # RAIL's λ(t) · L_reg
+    grad_penalty: float  # ISWBC's gradient-penalty coefficient (0 = none)
 
 
 @dataclass(frozen=True)
@@ -23,9 +37,8 @@ class DiscSettings:
     steps: int
     batch_size: int
     lr: float
-    regularise: bool  # RAIL's L_reg
+    loss: DiscLoss
     lambda_warm_steps: int
-    grad_penalty: float  # ISWBC's gradient-penalty coefficient (0 = none)
     log_every: int = 500
 
 
@@ -55,18 +68,20 @@ def _gradient_penalty(disc: Discriminator, obs: torch.Tensor, action: torch.Tens
 
 @torch.no_grad()
 def evaluate_discriminator(disc: Discriminator, expert: Rows, supp: Rows, all_rows: Rows) -> dict[str, float]:
-    """Held-out accuracy on each side (d > 0.5 is 'expert') and the mean |d − η̂|, averaged over models."""
+    """Held-out accuracy on each side (d > 0.5 is 'expert'), the held-out L_disc (c = 1, the paper's
+    "evaluation loss") and the mean |d − η̂|, averaged over models."""
     n = disc.net.n_models
 
     def d(rows: Rows) -> torch.Tensor:
         return disc(rows.obs.expand(n, -1, -1), rows.action.expand(n, -1, -1))
 
-    d_all = d(all_rows)
+    d_expert, d_supp = d(expert), d(supp)
     return {
-        "disc_acc_expert": float((d(expert) > 0.5).float().mean()),
-        "disc_acc_supp": float((d(supp) < 0.5).float().mean()),
-        "mean_abs_d_minus_eta": float((d_all - all_rows.target).abs().mean()),
-        "d_expert_mean": float(d(expert).mean()),
+        "disc_acc_expert": float((d_expert > 0.5).float().mean()),
+        "disc_acc_supp": float((d_supp < 0.5).float().mean()),
+        "disc_loss_held_out": float(disc_loss(d_expert, d_supp).mean()),
+        "mean_abs_d_minus_eta": float((d(all_rows) - all_rows.target).abs().mean()),
+        "d_expert_mean": float(d_expert.mean()),
     }
 
 
@@ -95,21 +110,21 @@ def train_discriminator(
         oe, ae, _ = draw(expert)
         os_, as_, c = draw(supp)
         parts = [(oe, ae), (os_, as_)]
-        if settings.regularise:
+        if settings.loss.regularise:
             oo, ao, eta = draw(all_rows)
             parts.append((oo, ao))
         # one forward pass over every part of the minibatch: one larger matmul per layer is cheaper than three
         d = disc(torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)).split(b, dim=1)
         l_disc = disc_loss(d[0], d[1], c)
         loss = l_disc
-        lam = reg_lambda(step, settings.lambda_warm_steps) if settings.regularise else 0.0
-        if settings.regularise:
+        lam = reg_lambda(step, settings.lambda_warm_steps) if settings.loss.regularise else 0.0
+        if settings.loss.regularise:
             l_reg = reg_loss(d[2], eta)
             loss = loss + lam * l_reg
             sums["L_reg"] += l_reg.detach()
-        if settings.grad_penalty > 0:
+        if settings.loss.grad_penalty > 0:
             gp = _gradient_penalty(disc, torch.cat([oe, os_], 1), torch.cat([ae, as_], 1))
-            loss = loss + settings.grad_penalty * gp
+            loss = loss + settings.loss.grad_penalty * gp
             sums["grad_penalty"] += gp.detach()
         sums["L_disc"] += l_disc.detach()
         optimiser.zero_grad(set_to_none=True)
@@ -141,3 +156,90 @@ def discriminator_output(
         a = torch.as_tensor(action[start : start + chunk]).expand(n, -1, -1)
         parts.append(disc(o, a).double().numpy())
     return np.concatenate(parts, axis=1)
+
+
+@dataclass(frozen=True)
+class FittedDiscriminator:
+    disc: Discriminator
+    log: list[dict[str, float]]
+    d: np.ndarray  # (seeds, M) d(s, a) on every D_O row
+    report: dict[str, float]  # weight_report
+
+
+def fit_discriminator(
+    data: OfflineData,
+    density: DensityModel,
+    method: str,
+    loss: DiscLoss,
+    cfg: DiscriminatorConfig,
+    *,
+    seeds: list[int],
+    desc: str,
+) -> FittedDiscriminator:
+    """Train method's discriminator, one model per seed (seeded apart from its policy), on D_O's train rows."""
+    eta = density.eta.astype(np.float32)
+    c = None
+    if cfg.supp_weight == "density_ratio":
+        c = np.minimum(np.exp(np.minimum(-density.log_ratio, 50.0)), cfg.supp_weight_max).astype(np.float32)
+    train, held = ~density.holdout, density.holdout
+    expert, supp = data.is_expert, ~data.is_expert
+    rng = np.random.default_rng(0)
+
+    def rows(mask: np.ndarray, target: np.ndarray | None = None, limit: int | None = None) -> Rows:
+        idx = np.flatnonzero(mask)
+        if limit is not None and len(idx) > limit:
+            idx = np.sort(rng.choice(idx, limit, replace=False))
+        return Rows.of(data.obs[idx], data.action[idx], None if target is None else target[idx])
+
+    model_seeds = [episode_seed(s, f"discriminator/{method}", 0) for s in seeds]
+    disc = Discriminator(
+        n_models=len(model_seeds),
+        obs_dim=data.obs.shape[1],
+        act_dim=data.action.shape[1],
+        hidden=cfg.hidden,
+        seeds=model_seeds,
+        obs_mean=density.obs_mean,
+        obs_std=density.obs_std,
+        clip=cfg.clip,
+    )
+    settings = DiscSettings(
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.lr,
+        loss=loss,
+        lambda_warm_steps=cfg.lambda_warm_steps,
+        log_every=cfg.log_every,
+    )
+    held_out = (
+        rows(held & expert, limit=MAX_EVAL_ROWS),
+        rows(held & supp, limit=MAX_EVAL_ROWS),
+        rows(held, eta, MAX_EVAL_ROWS),
+    )
+    log = train_discriminator(
+        disc,
+        expert=rows(train & expert),
+        supp=rows(train & supp, c),
+        all_rows=rows(train, eta),
+        held_out=held_out,
+        settings=settings,
+        seed=seeds[0],
+        desc=desc,
+    )
+    d = discriminator_output(disc, data.obs, data.action)
+    return FittedDiscriminator(disc, log, d, weight_report(d, data.is_expert, train, held))
+
+
+def weight_report(
+    d: np.ndarray, is_expert: np.ndarray, train: np.ndarray, held: np.ndarray
+) -> dict[str, float]:
+    """Where the weight mass sits (SPEC pitfall: concentration) and whether d memorised D_E."""
+    w = bc_weights(d[:, train])
+    ess = w.sum(1) ** 2 / (w**2).sum(1)  # Kish effective sample size per model
+    return {
+        "effective_per_batch_64": float((64 * ess / w.shape[1]).mean()),
+        "weight_mass_on_expert": float((w[:, is_expert[train]].sum(1) / w.sum(1)).mean()),
+        "fraction_at_floor": float((d[:, train] <= 0.0101).mean()),
+        "d_expert_in_sample": float(d[:, train & is_expert].mean()),
+        "d_expert_held_out": float(d[:, held & is_expert].mean()),
+        "d_supp_in_sample": float(d[:, train & ~is_expert].mean()),
+    }

@@ -8,9 +8,8 @@ import time
 import numpy as np
 
 from rail.config import Params
-from rail.envs import d4rl_score
 from rail.errors import RailError
-from rail.evaluation import evaluate_policy
+from rail.evaluation import evaluate_protocol
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
 from rail.models.nets import load_model
@@ -27,24 +26,7 @@ def run_evaluate(params: Params, env_id: str, method: str) -> str:
         raise RailError(
             f"{path}: trained on other demonstrations than the density model (stale); rerun `dvc repro`"
         )
-    results: dict[str, dict[str, dict[str, list]]] = {}
-    for space in cfg.noise_spaces:
-        results[space] = {}
-        for sigma in cfg.sigmas:
-            returns = evaluate_policy(
-                policy,
-                env_id,
-                sigma=sigma,
-                space=space,
-                obs_std=density.obs_std,  # type: ignore[arg-type]
-                episodes=cfg.episodes,
-                seed=cfg.seed,
-                desc=f"{method} {space} σ={sigma}",
-            )
-            results[space][f"sigma={sigma}"] = {
-                "returns": returns.round(3).tolist(),
-                "scores": np.round(d4rl_score(env_id, returns), 3).tolist(),
-            }
+    results = evaluate_protocol(policy, env_id, cfg, density.obs_std, desc=method)
     out = evaluation_file(env_id, method)
     with atomic_path(out) as tmp:
         tmp.write_text(

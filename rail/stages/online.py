@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from rail.config import Params
-from rail.data.offline import load_offline
+from rail.config import OnlineConfig, Params
+from rail.data.offline import OfflineData, load_offline
 from rail.envs import ObservationNoise, make_env
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
-from rail.models.nets import load_model, select_model
+from rail.models.nets import Discriminator, GaussianPolicy, load_model, select_model
 from rail.online.learner import ExperienceBuffer, OnlineLearner, UpdateSettings
 from rail.online.run import RunResult, RunSpec, run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
@@ -83,9 +83,42 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
             "is not among the offline seeds (rerun `dvc repro`)"
         )
     k = params.seeds.index(run.seed)
-    policy, disc = select_model(stacked_policy, k), select_model(stacked_disc, k)
-    train = ~density.holdout
     weights = load_weights(run.env_id, OFFLINE_METHOD, data.fingerprint, len(params.seeds))[k]
+    spec = build_run(
+        cfg, run, data, density, select_model(stacked_policy, k), select_model(stacked_disc, k), weights
+    )
+    metadata = {
+        "run": {
+            "env_id": run.env_id,
+            "method": run.method,
+            "sigma": str(run.sigma),
+            "seed": str(run.seed),
+            "kappa_threshold": str(run.threshold),
+            "episodes": str(run.episodes),
+            "recording_id": f"{run.env_id}/{run.method}/sigma-{run.sigma}/seed-{run.seed}",
+        },
+        "params": {"online": json.dumps(asdict(cfg))},
+        "upstream": {
+            "demos_fingerprint": data.fingerprint,
+            "density_sha256": _sha256(density_path),
+            "policy_sha256": _sha256(policy_path),
+            "discriminator_sha256": _sha256(disc_path),
+        },
+    }
+    return spec, metadata
+
+
+def build_run(
+    cfg: OnlineConfig,
+    run: Run,
+    data: OfflineData,
+    density: DensityModel,
+    policy: GaussianPolicy,
+    disc: Discriminator,
+    weights: np.ndarray,
+) -> RunSpec:
+    """A run from one seed's offline policy and discriminator (single models) and its BC weights on D_O."""
+    train = ~density.holdout
     expert_rows = np.flatnonzero(train & data.is_expert)
     offline_rows = np.flatnonzero(train)
     learner = None
@@ -127,7 +160,7 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
         scorer=scorer,
         utm=UpdateTimeManager(cfg.n_ds, run.threshold, detect=detect),
         learner=learner,
-        buffer=ExperienceBuffer(cfg.buffer_size, obs_dim, act_dim),
+        buffer=ExperienceBuffer(cfg.buffer_size, data.obs.shape[1], data.action.shape[1]),
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
@@ -135,25 +168,7 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
         env_id=run.env_id,
         trigger="shift" if detect else "schedule",
     )
-    metadata = {
-        "run": {
-            "env_id": run.env_id,
-            "method": run.method,
-            "sigma": str(run.sigma),
-            "seed": str(run.seed),
-            "kappa_threshold": str(run.threshold),
-            "episodes": str(run.episodes),
-            "recording_id": f"{run.env_id}/{run.method}/sigma-{run.sigma}/seed-{run.seed}",
-        },
-        "params": {"online": json.dumps(asdict(cfg))},
-        "upstream": {
-            "demos_fingerprint": data.fingerprint,
-            "density_sha256": _sha256(density_path),
-            "policy_sha256": _sha256(policy_path),
-            "discriminator_sha256": _sha256(disc_path),
-        },
-    }
-    return spec, metadata
+    return spec
 
 
 def summarise(episodes: list[dict[str, Any]]) -> dict[str, float]:

@@ -1,0 +1,29 @@
+# The paper grid: `make paper` (rail paper) fills it and writes reports/paper.md. Every setting not here
+# (demos, density, discriminator, policy, evaluate) comes from params.yaml, so a cell here is what
+# `make run` would compute for the same env, method and seeds. Results accumulate in `results` (git):
+# a cell whose resolved configuration already has a result there is not recomputed.
+envs: [Hopper-v5, HalfCheetah-v5, Walker2d-v5, Ant-v5]
+seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the paper's 10 runs per cell
+seeds_per_cell: 5                        # seeds stacked in one model and one task
+methods: [bc-expert, bc-all, iswbc, rail, rail-filter]   # modules of rail/methods/offline (NAME-WEIGHTING rows too)
+reference: bc-expert                     # every seed-paired difference is taken to it
+coverage:                                # the paper's two coverage tables (σ = 0.05, 0.2): method with D_S = these tiers
+  method: rail
+  sets:
+    ME: [medium-expert]
+    ME+M: [medium-expert, medium]
+    ME+M+MR: [medium-expert, medium, medium-replay]
+    ME+M+MR+R: [medium-expert, medium, medium-replay, random]   # = the main grid's data
+discriminator_sizes:                     # the paper's discriminator figure: held-out loss over training
+  expert_episodes: [2, 10, 100]          # D_E sizes (≈ 1k / 10k / 100k transitions in training after the hold-out)
+  methods: [rail, iswbc]
+  seeds: [0, 1, 2]
+tsne:                                    # the paper's t-SNE figure of expert vs supplementary states
+  states_per_side: 1000
+  perplexity: 30.0
+  seed: 0
+online:                                  # the paper's online comparison; other settings: params.yaml `online`
+  methods: [rail, rail-noutm, bc-online, frozen]   # each from the offline rail policy of the same seed
+  sigmas: [0.1, 0.2]
+  stability_ema: 0.3                     # α of the learning-stability table's EMA (the paper does not say)
+results: results/paper

@@ -1,0 +1,498 @@
+"""`reports/paper.md`, its figures and `metrics/paper/*.json`, from the grid's stored cells alone.
+
+Every number is a D4RL score; a seed's score is the mean over its evaluation episodes. Cells show the mean
+over seeds with a 95% bootstrap CI; a cell is bold only when its seed-paired difference to every other
+method in the row has a CI above 0. Missing cells print "—"; cells with fewer seeds than the grid's say so.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from rail import stats
+from rail.config import Params
+from rail.grid.spec import (
+    DataSpec,
+    PaperConfig,
+    coverage_data,
+    data_spec,
+    discriminator_cell,
+    offline_cell,
+    online_cell,
+    seed_blocks,
+    tsne_cell,
+)
+from rail.grid.store import ResultStore
+from rail.io import atomic_path
+from rail.paper import COVERAGE, OFFLINE, OURS_TO_PAPER, REGULARISER, SIGMAS, STABILITY
+from rail.telemetry.plots import save_figure
+from rail.telemetry.tables import markdown_table
+
+FAR_FROM_PAPER = 15.0  # points; such cells get a line under their table
+PAPER_ONLY = ("Stable BC", "CCIL")  # the paper's columns that have no method here yet
+
+Scores = dict[int, float]  # seed -> score
+
+
+@dataclass(frozen=True)
+class Grid:
+    paper: PaperConfig
+    params: Params
+    store: ResultStore
+
+    def scores(self, data: DataSpec, method: str) -> dict[str, dict[float, Scores]]:
+        """space -> σ -> seed -> score, over the blocks stored so far."""
+        out: dict[str, dict[float, Scores]] = {}
+        for block in seed_blocks(self.paper.seeds, self.paper.seeds_per_cell):
+            result = self.store.load(offline_cell(self.params, data, method, block))
+            if result is None:
+                continue
+            for space, by_sigma in result["evaluation"].items():
+                for key, cell in by_sigma.items():
+                    per_seed = np.asarray(cell["scores"]).mean(axis=1)
+                    out.setdefault(space, {}).setdefault(float(key.split("=")[1]), {}).update(
+                        zip(block, per_seed.tolist(), strict=True)
+                    )
+        return out
+
+
+def online_runs(grid: Grid, env_id: str, method: str, sigma: float) -> dict[int, list[dict[str, Any]]]:
+    """seed -> the run's episodes, over the blocks stored so far."""
+    data, runs = data_spec(grid.params, env_id), {}
+    for block in seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell):
+        result = grid.store.load(online_cell(grid.params, data, method, sigma, block))
+        if result is not None:
+            runs |= {int(seed): run["episodes"] for seed, run in result["runs"].items()}
+    return runs
+
+
+def ema_l1(scores: np.ndarray, alpha: float) -> float:
+    """Mean |x_t − m_t| with m_0 = x_0, m_t = α x_t + (1 − α) m_{t−1}: the paper's learning stability."""
+    m, total = scores[0], 0.0
+    for x in scores:
+        m = alpha * x + (1 - alpha) * m
+        total += abs(x - m)
+    return total / len(scores)
+
+
+def _values(scores: Scores) -> np.ndarray:
+    return np.array([scores[s] for s in sorted(scores)])
+
+
+def _paired(a: Scores, b: Scores) -> stats.Interval | None:
+    common = sorted(set(a) & set(b))
+    if len(common) < 2:
+        return None
+    return stats.paired_difference(np.array([a[s] for s in common]), np.array([b[s] for s in common]))
+
+
+def best_method(row: dict[str, Scores]) -> str | None:
+    """The top method by mean, if its seed-paired difference to every other has a 95% CI above 0
+    (`stats.best_cells`); rows with a method of fewer than 2 seeds mark nothing."""
+    if len(row) < 2 or min(len(s) for s in row.values()) < 2:
+        return None
+    intervals = {m: stats.mean_ci(_values(s)) for m, s in row.items()}
+    differences = {(a, b): _paired(row[a], row[b]) for a in row for b in row if a < b}
+    if any(d is None for d in differences.values()):
+        return None
+    best = stats.best_cells(intervals, differences)  # type: ignore[arg-type]
+    return next(iter(best), None)
+
+
+def _cell_text(scores: Scores | None, n_seeds: int, bold: bool) -> str:
+    if not scores:
+        return "—"
+    ci = stats.mean_ci(_values(scores))
+    text = f"{ci.mean:.1f} [{ci.low:.1f}, {ci.high:.1f}]"
+    if len(scores) < n_seeds:
+        text += f" ({len(scores)} seeds)"
+    return f"**{text}**" if bold else text
+
+
+def _interval_json(ci: stats.Interval | None) -> dict[str, float] | None:
+    return None if ci is None else {"mean": ci.mean, "low": ci.low, "high": ci.high}
+
+
+def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
+    paper, n = grid.paper, len(grid.paper.seeds)
+    methods, ref = paper.methods, paper.reference
+    paper_cols = [OURS_TO_PAPER[m] for m in methods if m in OURS_TO_PAPER] + list(PAPER_ONLY)
+    header = ["env", "σ", *methods, *(f"{c} (paper)" for c in paper_cols)]
+    rows, delta_rows, far = [], [], []
+    by_env: dict[str, dict[str, dict[float, Scores]]] = {}
+    for env_id in paper.envs:
+        data = data_spec(grid.params, env_id)
+        by_env[env_id] = {m: grid.scores(data, m).get(space, {}) for m in methods}
+        sigmas = sorted({s for per in by_env[env_id].values() for s in per}) or list(
+            grid.params.evaluate.sigmas
+        )
+        for sigma in sigmas:
+            row = {m: by_env[env_id][m].get(sigma, {}) for m in methods}
+            top = best_method(row)
+            cells = [_cell_text(row[m], n, m == top) for m in methods]
+            reported = OFFLINE.get(env_id, {})
+            i = SIGMAS.index(sigma) if sigma in SIGMAS else None
+            cells += [f"{reported[c][i]:.1f}" if c in reported and i is not None else "—" for c in paper_cols]
+            rows.append([env_id, f"{sigma:g}", *cells])
+            deltas = []
+            for m in methods:
+                if m == ref:
+                    continue
+                diff = _paired(row[m], row[ref])
+                deltas.append(
+                    "—"
+                    if diff is None
+                    else f"{diff.mean:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}]"
+                    + ("*" if diff.excludes(0.0) else "")
+                )
+                metrics.setdefault(env_id, {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})[
+                    f"delta_to_{ref}"
+                ] = _interval_json(diff)
+            delta_rows.append([env_id, f"{sigma:g}", *deltas])
+            for m in methods:
+                entry = metrics.setdefault(env_id, {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})
+                if row[m]:
+                    ci = stats.mean_ci(_values(row[m]))
+                    entry |= {"score": _interval_json(ci), "per_seed": row[m], "best": m == top}
+                    col = OURS_TO_PAPER.get(m)
+                    if col in reported and i is not None and abs(ci.mean - reported[col][i]) > FAR_FROM_PAPER:
+                        far.append(f"{env_id} σ={sigma:g} {m} {ci.mean:.1f} vs {reported[col][i]:.1f}")
+    text = (
+        f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
+        f"seed-paired difference's CI above 0. Paper: mean of 10 runs.\n\n" + markdown_table(header, rows)
+    )
+    if far:
+        text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper: " + "; ".join(far) + ".\n"
+    text += (
+        f"\nSeed-paired difference to {ref} [95% CI]; * = the CI excludes 0 (a real difference), "
+        "no * = not distinguishable from noise at these seeds:\n\n"
+        + markdown_table(["env", "σ", *(m for m in methods if m != ref)], delta_rows)
+    )
+    return text + aggregate_section(grid, by_env, space, metrics)
+
+
+def aggregate_section(
+    grid: Grid, by_env: dict[str, dict[str, dict[float, Scores]]], space: str, metrics: dict[str, Any]
+) -> str:
+    """Across envs: IQM per method and the probability of improvement over the reference, per σ."""
+    methods, ref = grid.paper.methods, grid.paper.reference
+    envs = [e for e in by_env if all(by_env[e][m] for m in methods)]
+    if len(envs) < 1:
+        return ""
+    iqm_rows, poi_rows = [], []
+    for sigma in sorted({s for e in envs for s in by_env[e][ref]}):
+        seeds = sorted(set.intersection(*(set(by_env[e][m].get(sigma, {})) for e in envs for m in methods)))
+        if len(seeds) < 2:
+            continue
+        matrix = {m: np.array([[by_env[e][m][sigma][s] for e in envs] for s in seeds]) for m in methods}
+        iqm_rows.append([f"{sigma:g}"])
+        poi_rows.append([f"{sigma:g}"])
+        for m in methods:
+            iqm = stats.iqm_ci(matrix[m])
+            iqm_rows[-1].append(iqm.text())
+            entry = metrics.setdefault("aggregate", {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})
+            entry["iqm"] = _interval_json(iqm)
+            if m != ref:
+                poi = stats.probability_of_improvement_ci(matrix[m], matrix[ref])
+                poi_rows[-1].append(poi.text(2))
+                entry[f"probability_of_improvement_over_{ref}"] = _interval_json(poi)
+    if not iqm_rows:
+        return ""
+    return (
+        f"\nAcross {len(envs)} env(s) ({', '.join(envs)}), IQM of the seed scores [95% stratified-bootstrap CI]:"
+        "\n\n"
+        + markdown_table(["σ", *methods], iqm_rows)
+        + f"\nProbability that a seed of the method scores above a seed of {ref} on the same env, averaged over "
+        "envs [95% CI]; 0.5 = no difference:\n\n"
+        + markdown_table(["σ", *(m for m in methods if m != ref)], poi_rows)
+    )
+
+
+def data_section(grid: Grid) -> str:
+    """What each env's main data set turned out to be: the demonstrators' returns and the GMM sizes."""
+    rows = []
+    for env_id in grid.paper.envs:
+        summary = grid.store.load_data(data_spec(grid.params, env_id))
+        if summary is None:
+            rows.append([env_id, "—", "—", "—"])
+            continue
+        tiers = "; ".join(
+            f"{t} {s['transitions']:,} ({s['d4rl_score']:.0f})" for t, s in summary["tiers"].items()
+        )
+        roles = summary.get("roles") or {}
+        who = ", ".join(f"{k} {roles[k]}" for k in ("expert", "medium") if k in roles) or "—"
+        rows.append([env_id, who, tiers, f"{summary['gmm']['expert']} / {summary['gmm']['supp']}"])
+    return (
+        "Tiers: transitions (D4RL score of their mean episode return); K: GMM components (expert / supp):\n\n"
+        + markdown_table(["env", "demonstrators", "tiers", "K"], rows)
+    )
+
+
+def regulariser_section(grid: Grid) -> str:
+    """The paper's regulariser table: ISWBC vs RAIL at σ = 0 (no noise, so the noise space is moot)."""
+    n, space = len(grid.paper.seeds), grid.params.evaluate.noise_spaces[0]
+    rows = {"iswbc": ["ISWBC (ours)"], "rail": ["RAIL (ours)"], "diff": ["RAIL − ISWBC, seed-paired"]}
+    paper_rows = [["ISWBC (paper)"], ["RAIL (paper)"]]
+    for env_id in grid.paper.envs:
+        data = data_spec(grid.params, env_id)
+        s = {m: grid.scores(data, m).get(space, {}).get(0.0, {}) for m in ("iswbc", "rail")}
+        for m in ("iswbc", "rail"):
+            rows[m].append(_cell_text(s[m], n, False))
+        diff = _paired(s["rail"], s["iswbc"])
+        rows["diff"].append("—" if diff is None else f"{diff.mean:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}]")
+        paper_rows[0].append(f"{REGULARISER[env_id][0]:.1f}")
+        paper_rows[1].append(f"{REGULARISER[env_id][1]:.1f}")
+    return "σ = 0, D4RL score [95% CI]:\n\n" + markdown_table(
+        ["", *grid.paper.envs], [*rows.values(), *paper_rows]
+    )
+
+
+def coverage_section(grid: Grid) -> str:
+    paper, n = grid.paper, len(grid.paper.seeds)
+    parts = []
+    for space in grid.params.evaluate.noise_spaces:
+        for sigma, reported in COVERAGE.items():
+            rows = []
+            for name, tiers in paper.coverage.sets.items():
+                row = [name]
+                for env_id in paper.envs:
+                    data = coverage_data(grid.params, env_id, tiers)
+                    scores = grid.scores(data, paper.coverage.method).get(space, {}).get(sigma)
+                    row.append(f"{_cell_text(scores, n, False)} ({reported.get(name, {}).get(env_id, '—')})")
+                rows.append(row)
+            parts.append(
+                f"`{space}` noise, σ = {sigma:g}: {paper.coverage.method} [95% CI] (paper's RAIL in brackets)"
+                f"\n\n" + markdown_table(["supplementary", *paper.envs], rows)
+            )
+    return "\n".join(parts)
+
+
+def tsne_figure(grid: Grid, path: Path) -> int:
+    envs = [e for e in grid.paper.envs if grid.store.has(tsne_cell(grid.paper, data_spec(grid.params, e)))]
+    if not envs:
+        return 0
+    fig = Figure(figsize=(4.5 * len(envs), 4.2))
+    axes = fig.subplots(1, len(envs), squeeze=False)[0]
+    for ax, env_id in zip(axes, envs, strict=True):
+        result = grid.store.load(tsne_cell(grid.paper, data_spec(grid.params, env_id)))
+        xy, tier = np.asarray(result["xy"]), np.asarray(result["tier"])
+        for name, colour in (("supplementary", "tab:gray"), ("expert", "tab:red")):
+            mask = tier == "expert" if name == "expert" else tier != "expert"
+            ax.scatter(xy[mask, 0], xy[mask, 1], s=3, alpha=0.5, c=colour, label=f"{name} ({mask.sum()})")
+        ax.set(title=env_id, xticks=[], yticks=[])
+        ax.legend(loc="lower right", markerscale=4, fontsize=8)
+    fig.suptitle("t-SNE of z-scored states: expert vs supplementary demonstrations")
+    save_figure(fig, path)
+    return len(envs)
+
+
+def discriminator_figure(grid: Grid, path: Path) -> int:
+    sizes = grid.paper.discriminator_sizes
+    panels = 0
+    fig = Figure(figsize=(4.5 * len(sizes.expert_episodes), 3.4 * len(grid.paper.envs)))
+    axes = fig.subplots(len(grid.paper.envs), len(sizes.expert_episodes), squeeze=False)
+    for r, env_id in enumerate(grid.paper.envs):
+        for c, episodes in enumerate(sizes.expert_episodes):
+            ax = axes[r][c]
+            data = data_spec(grid.params, env_id, expert_episodes=episodes)
+            for method in sizes.methods:
+                result = grid.store.load(discriminator_cell(grid.params, data, method, tuple(sizes.seeds)))
+                if result is None:
+                    continue
+                log = result["log"]
+                ax.plot([x["step"] for x in log], [x["disc_loss_held_out"] for x in log], label=method)
+                panels += 1
+            ax.set(title=f"{env_id}, D_E = {episodes} episodes", xlabel="discriminator step")
+            ax.set_ylabel("held-out L_disc")
+            ax.grid(alpha=0.3)
+            if ax.lines:
+                ax.legend()
+    fig.suptitle(f"Discriminator held-out loss (mean of seeds {sizes.seeds}), D_S fixed")
+    save_figure(fig, path)
+    return panels
+
+
+def online_section(grid: Grid, figure: Path) -> str:
+    """Per env and σ: each method's mean score over its episodes, the paired difference to `frozen`, update
+    counts, the shifted fraction; the learning-stability table; RAIL vs RAIL-UTM."""
+    cfg, n = grid.paper.online, len(grid.paper.seeds)
+    rows, stability, utm, curves = [], {}, [], {}
+    costs = grid.store.costs()
+    for env_id in grid.paper.envs:
+        for sigma in cfg.sigmas:
+            runs = {m: online_runs(grid, env_id, m, sigma) for m in cfg.methods}
+            score = {
+                m: {s: float(np.mean([e["score"] for e in r])) for s, r in runs[m].items()} for m in runs
+            }
+            for m in cfg.methods:
+                if not runs[m]:
+                    continue
+                curves.setdefault((env_id, sigma), {})[m] = np.array(
+                    [[e["score"] for e in runs[m][s]] for s in sorted(runs[m])]
+                )
+                diff = _paired(score[m], score.get("frozen", {})) if m != "frozen" else None
+                eps = [e for r in runs[m].values() for e in r]
+                rows.append(
+                    [
+                        env_id,
+                        f"{sigma:g}",
+                        m,
+                        _cell_text(score[m], n, False),
+                        "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""),
+                        f"{np.mean([sum(e['updates'] for e in r) for r in runs[m].values()]):.1f}",
+                        f"{np.mean([sum(e['gradient_steps'] for e in r) for r in runs[m].values()]):.0f}",
+                        f"{np.average([e['shifted_fraction'] for e in eps], weights=[e['steps'] for e in eps]):.0%}",
+                    ]
+                )
+                if sigma == max(cfg.sigmas):
+                    l1 = {
+                        s: ema_l1(np.array([e["score"] for e in r]), cfg.stability_ema)
+                        for s, r in runs[m].items()
+                    }
+                    stability.setdefault(m, {})[env_id] = l1
+            if runs.get("rail") and runs.get("rail-noutm"):
+                utm.append(_utm_row(env_id, sigma, runs, score, costs))
+    if not rows:
+        return "No online cell computed yet.\n"
+    _online_figure(curves, figure)
+    sigma_s = max(cfg.sigmas)
+    text = (
+        "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
+        "the frozen offline policy [95% CI], * = excludes 0; updates and gradient steps per run; shifted: "
+        "steps with κ < κ_TH.\n\n"
+        + markdown_table(
+            ["env", "σ", "method", "score", "Δ frozen", "updates", "gradient steps", "shifted"], rows
+        )
+        + "\n![online](paper/online.png)\n\n"
+        f"Learning stability, σ = {sigma_s:g}: mean |score − EMA(score)| over a run's episodes (EMA α = "
+        f"{cfg.stability_ema:g}; lower = steadier) [95% CI]; paper: GAIL / RAIL in brackets.\n\n"
+        + markdown_table(
+            ["method", *grid.paper.envs],
+            [
+                [m, *(_cell_text(per.get(e), n, False) for e in grid.paper.envs)]
+                for m, per in stability.items()
+            ]
+            + [[f"{k} (paper)", *(f"{v[e]:.1f}" for e in grid.paper.envs)] for k, v in STABILITY.items()],
+        )
+    )
+    if utm:
+        text += (
+            "\nUpdate time management: RAIL (updates on a persisting shift) vs RAIL-UTM (rail-noutm: every N_ds "
+            "steps). Gradient steps are exact; update wall time is this machine's (costs.jsonl); Δ score is "
+            "seed-paired [95% CI]. Paper: RAIL ≈ 54% less training time, and a higher return.\n\n"
+            + markdown_table(
+                [
+                    "env",
+                    "σ",
+                    "gradient steps rail / noutm",
+                    "update seconds rail / noutm",
+                    "Δ score rail − noutm",
+                ],
+                utm,
+            )
+        )
+    return text
+
+
+def _update_seconds(costs: list[dict[str, Any]], env_id: str, sigma: float) -> dict[str, dict[int, float]]:
+    """method -> seed -> update wall seconds of its run, from the online tasks' cost lines (the latest)."""
+    out: dict[str, dict[int, float]] = {}
+    for c in costs:
+        per_seed = isinstance(c.get("update_seconds"), list) and "seeds_list" in c
+        if (
+            per_seed
+            and c["task"] == "online"
+            and c["env_id"] == env_id
+            and c.get("variant") == f"σ={sigma:g}"
+        ):
+            out.setdefault(c["method"], {}).update(zip(c["seeds_list"], c["update_seconds"], strict=True))
+    return out
+
+
+def _ratio(a: Scores, b: Scores) -> stats.Interval | None:
+    """The mean over common seeds of a/b, with its CI."""
+    common = [s for s in sorted(set(a) & set(b)) if b[s] > 0]
+    return stats.mean_ci(np.array([a[s] / b[s] for s in common])) if len(common) >= 2 else None
+
+
+def _utm_row(
+    env_id: str,
+    sigma: float,
+    runs: dict[str, dict[int, list[dict[str, Any]]]],
+    score: dict[str, Scores],
+    costs: list[dict[str, Any]],
+) -> list[str]:
+    pair = ("rail", "rail-noutm")
+    steps = {m: {s: float(sum(e["gradient_steps"] for e in r)) for s, r in runs[m].items()} for m in pair}
+    seconds = _update_seconds(costs, env_id, sigma)
+    cells = [
+        _ratio(steps[pair[0]], steps[pair[1]]),
+        _ratio(seconds.get(pair[0], {}), seconds.get(pair[1], {})),
+    ]
+    diff = _paired(score[pair[0]], score[pair[1]])
+    return [
+        env_id,
+        f"{sigma:g}",
+        *("—" if c is None else c.text(2) for c in cells),
+        "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""),
+    ]
+
+
+def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path: Path) -> None:
+    """Score over episodes, mean over seeds with a 95% bootstrap band, one panel per env and σ."""
+    envs = sorted({e for e, _ in curves}, key=list(dict.fromkeys(e for e, _ in curves)).index)
+    sigmas = sorted({s for _, s in curves})
+    fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)))
+    axes = fig.subplots(len(envs), len(sigmas), squeeze=False)
+    for (env_id, sigma), methods in curves.items():
+        ax = axes[envs.index(env_id)][sigmas.index(sigma)]
+        for m, scores in methods.items():  # (seeds, episodes)
+            x = np.arange(1, scores.shape[1] + 1)
+            ci = [stats.mean_ci(scores[:, t]) for t in range(scores.shape[1])]
+            ax.plot(x, [c.mean for c in ci], label=f"{m} ({scores.shape[0]} seeds)")
+            ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], alpha=0.15)
+        ax.set(title=f"{env_id}, σ = {sigma:g}", xlabel="episode", ylabel="D4RL score")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metrics_dir: Path) -> str:
+    grid = Grid(paper, params, ResultStore(Path(paper.results)))
+    metrics: dict[str, Any] = {}
+    parts = [
+        "# The paper, regenerated\n\n"
+        f"`make paper` from `paper.yaml` + `params.yaml`: {len(paper.envs)} envs × {len(paper.methods)} methods × "
+        f'{len(paper.seeds)} seeds; per-cell results in `{paper.results}/` (README, "The paper grid"). '
+        "95% CIs are percentile bootstrap intervals over seeds (stratified over envs for the aggregates).\n"
+    ]
+    parts.append("## Data\n\n" + data_section(grid))
+    for i, space in enumerate(params.evaluate.noise_spaces):
+        metrics[space] = {}
+        title = "Headline: offline table" if i == 0 else "Second offline table"
+        parts.append(f"## {title}, `{space}` noise\n\n" + offline_section(grid, space, metrics[space]))
+    parts.append("## Regulariser: ISWBC vs RAIL\n\n" + regulariser_section(grid))
+    parts.append("## Coverage of the supplementary data\n\n" + coverage_section(grid))
+    figures = reports / "paper"
+    n_tsne = tsne_figure(grid, figures / "tsne.png")
+    n_disc = discriminator_figure(grid, figures / "discriminator.png")
+    parts.append(
+        "## Figures\n\n"
+        + ("![t-SNE](paper/tsne.png)\n\n" if n_tsne else "t-SNE: no cell computed yet.\n\n")
+        + ("![discriminator](paper/discriminator.png)\n" if n_disc else "Discriminator sizes: none yet.\n")
+    )
+    parts.append(
+        f"## Online phase (`{params.online.noise_space}` noise)\n\n"
+        + online_section(grid, figures / "online.png")
+    )
+    with atomic_path(reports / "paper.md") as tmp:
+        tmp.write_text("\n".join(parts))
+    with atomic_path(metrics_dir / "offline.json") as tmp:
+        tmp.write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
+    return f"{reports / 'paper.md'}, {n_tsne} t-SNE panel(s), {n_disc} discriminator curve(s)"

@@ -1,0 +1,215 @@
+"""The grid's driver: works out which cells are missing, dispatches the tasks they need through an
+executor (in-process or Ray), and stores each result as it arrives. Only the driver writes files.
+
+Tasks: `prepare` (an env's demos + density, once per data set), `discriminate` (a method's discriminator on
+a seed block, shared by every method weighted by it), then the cells: `offline` (train + evaluate), `tsne`.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rail.config import Params
+from rail.errors import RailError
+from rail.grid import tasks
+from rail.grid.executor import Executor, Future
+from rail.grid.spec import (
+    OFFLINE_START,
+    Cell,
+    DataSpec,
+    PaperConfig,
+    discriminator_cell,
+    offline_cell,
+    paper_cells,
+)
+from rail.grid.store import ResultStore
+from rail.methods.offline import needs_discriminator
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str  # prepare | discriminate | offline | tsne
+    data: DataSpec
+    cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
+
+    @property
+    def env_id(self) -> str:
+        return self.data.env_id
+
+    @property
+    def method(self) -> str:
+        return self.cell.method if self.cell else ""
+
+    @property
+    def seeds(self) -> int:
+        return len(self.cell.seeds) if self.cell else 0
+
+    @property
+    def label(self) -> str:
+        return self.cell.label.split(" ", 1)[1] if self.cell else self.env_id
+
+
+@dataclass
+class Plan:
+    """The tasks that computing `missing` takes, in dependency order."""
+
+    cells: list[Cell]
+    missing: list[Cell]
+    tasks: list[Task] = field(default_factory=list)
+
+
+def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
+    cells = paper_cells(paper, params)
+    result = Plan(cells, [c for c in cells if not store.has(c)])
+    seen: set[str] = set()
+
+    def need(key: str, task: Task) -> None:
+        if key not in seen:
+            seen.add(key)
+            result.tasks.append(task)
+
+    for cell in result.missing:
+        need(cell.data.key, Task("prepare", cell.data))
+        disc = _discriminator_of(cell, params)
+        if disc is not None:
+            need(disc.key, Task("discriminate", cell.data, disc))
+        if cell.kind == "online":  # its policies: the offline RAIL cell again, even where it is stored
+            start = _offline_start(cell, params)
+            need(start.key, Task("offline", cell.data, start))
+        if cell.kind != "discriminator":
+            need(cell.key, Task(cell.kind, cell.data, cell))
+    return result
+
+
+def _offline_start(cell: Cell, params: Params) -> Cell:
+    return offline_cell(params, cell.data, OFFLINE_START, cell.seeds)
+
+
+def _discriminator_of(cell: Cell, params: Params) -> Cell | None:
+    """The discriminator cell a cell needs (itself, for a discriminator cell)."""
+    if cell.kind == "discriminator":
+        return cell
+    method = {"offline": cell.method, "online": OFFLINE_START}.get(cell.kind)
+    name = needs_discriminator(method) if method else None
+    return None if name is None else discriminator_cell(params, cell.data, name, cell.seeds)
+
+
+def run_grid(
+    paper: PaperConfig,
+    params: Params,
+    executor: Executor,
+    *,
+    threads: int = 1,
+    root: Path | None = None,
+    log: Callable[[str], None] = print,
+) -> Plan:
+    """Compute every missing cell; each result is stored the moment it arrives, so an interrupted grid
+    resumes where it stopped."""
+    store = ResultStore(Path(paper.results))
+    work = plan(paper, params, store)
+    root_dir = str((root or Path.cwd()).resolve())
+    futures: dict[str, Future] = {}
+    owner: dict[int, Task] = {}
+
+    def submit(key: str, task: Task, fn: Callable[..., Any], *args: Any) -> None:
+        future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
+        futures[key], owner[id(future)] = future, task
+
+    for task in work.tasks:
+        if task.name == "prepare":
+            submit(task.data.key, task, tasks.prepare, task.data)
+            continue
+        cell = task.cell
+        assert cell is not None
+        prepared = futures[cell.data.key]
+        if task.name == "discriminate":
+            submit(cell.key, task, tasks.discriminate, prepared, cell)
+        elif task.name == "offline":
+            disc = _discriminator_of(cell, params)
+            submit(cell.key, task, tasks.offline, prepared, futures[disc.key] if disc else None, cell)
+        elif task.name == "online":
+            disc, start = _discriminator_of(cell, params), _offline_start(cell, params)
+            assert disc is not None
+            submit(cell.key, task, tasks.online, prepared, futures[disc.key], futures[start.key], cell)
+        else:
+            submit(cell.key, task, tasks.tsne, prepared, cell)
+    log(
+        f"paper grid: {len(work.cells)} cells, {len(work.cells) - len(work.missing)} done, "
+        f"{len(work.missing)} to compute in {len(work.tasks)} tasks on the {executor.name} executor"
+    )
+    failures = []
+    for i, (future, timed) in enumerate(executor.as_completed(list(futures.values())), 1):
+        task, output = owner[id(future)], timed.value
+        line = f"[{i}/{len(futures)}] {task.name} {task.label}"
+        if output is None:
+            failures.append(f"{task.name} {task.label}: {timed.error}")
+            log(f"{line} failed: {timed.error}")
+            continue
+        store.record_cost(task, timed.seconds, executor.name, output.timing, timed.node)
+        if task.name == "prepare":
+            store.save_data(task.data, output.stored)
+        elif task.cell is not None and not store.has(task.cell):
+            line += f" -> {store.save(task.cell, output.stored)}"
+        log(f"{line} ({timed.seconds:.0f} s)")
+    if failures:
+        raise RailError(
+            f"{len(failures)} of {len(futures)} tasks failed (every other result is stored; fix and rerun "
+            "`rail paper` to compute what is missing):\n  " + "\n  ".join(dict.fromkeys(failures))
+        )
+    return work
+
+
+# Wall time per task when none was measured yet: from the budget and this machine's rates (README).
+GUESS_UPDATES_PER_S = {"policy": 430.0, "discriminator": 500.0}
+GUESS_SECONDS = {"prepare": 300.0, "tsne": 30.0, "evaluate_per_seed": 6.0, "online_per_seed": 30.0}
+
+
+def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) -> tuple[float, bool]:
+    """(seconds, measured?): the median measured cost per seed of the same task, env and method."""
+    same = [
+        c["seconds"] / max(c["seeds"], 1)
+        for c in costs
+        if (c["task"], c["env_id"], c["method"]) == (task.name, task.env_id, task.method)
+    ]
+    if same:
+        return statistics.median(same) * max(task.seeds, 1), True
+    if task.name == "offline":
+        per_seed = params.policy.steps / GUESS_UPDATES_PER_S["policy"] + GUESS_SECONDS["evaluate_per_seed"]
+        return per_seed * task.seeds, False
+    if task.name == "discriminate":
+        return params.discriminator.steps / GUESS_UPDATES_PER_S["discriminator"] * task.seeds, False
+    if task.name == "online":
+        return GUESS_SECONDS["online_per_seed"] * task.seeds, False
+    return GUESS_SECONDS[task.name], False
+
+
+def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> str:
+    """`rail paper --plan`: done / missing cells per kind and env, and the estimated time of the rest."""
+    costs = store.costs()
+    lines = ["kind           env              done  missing"]
+    groups: dict[tuple[str, str], list[int]] = {}
+    missing = {c.key for c in work.missing}
+    for c in work.cells:
+        counts = groups.setdefault((c.kind, c.data.env_id), [0, 0])
+        counts[c.key in missing] += 1
+    lines += [f"{k:<14} {e:<16} {d:>4}  {m:>7}" for (k, e), (d, m) in groups.items()]
+    total, guessed = 0.0, 0
+    for task in work.tasks:
+        seconds, measured = estimate_seconds(task, params, costs)
+        total += seconds
+        guessed += not measured
+    lines.append(
+        f"{len(work.cells) - len(work.missing)} / {len(work.cells)} cells done; the rest is {len(work.tasks)} "
+        f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} workers "
+        f"({guessed} task(s) estimated from the budget, the rest from {len(costs)} measured costs)"
+    )
+    return "\n".join(lines)
+
+
+def default_workers() -> int:
+    return os.cpu_count() or 1

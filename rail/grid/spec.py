@@ -1,0 +1,277 @@
+"""The paper grid as data: `paper.yaml`'s settings and every cell they imply, each keyed by its resolved
+configuration (so a result, once in `results/paper/`, is never recomputed for the same inputs).
+
+Every cell runs on one data set (an env's demos + density settings) and one block of seeds stacked as one
+model. Which executor runs a cell, how many threads it had and where it ran enter no key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from rail.config import ENV_IDS, SUPPLEMENTARY_TIERS, Params, _check, _FieldError, from_dict
+from rail.errors import RailError
+
+CellKind = Literal["offline", "discriminator", "tsne", "online"]
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """The paper's coverage tables: `method` with D_S made of these tiers (the last set is the main grid's)."""
+
+    method: str = "rail"
+    sets: dict[str, list[str]] = field(
+        default_factory=lambda: {
+            "ME": ["medium-expert"],
+            "ME+M": ["medium-expert", "medium"],
+            "ME+M+MR": ["medium-expert", "medium", "medium-replay"],
+            "ME+M+MR+R": ["medium-expert", "medium", "medium-replay", "random"],
+        }
+    )
+
+    def __post_init__(self) -> None:
+        for name, tiers in self.sets.items():
+            _check(
+                bool(tiers) and set(tiers) <= set(SUPPLEMENTARY_TIERS),
+                f"sets.{name}",
+                f"must list supplementary tiers among {list(SUPPLEMENTARY_TIERS)}",
+            )
+
+
+@dataclass(frozen=True)
+class DiscriminatorSizesConfig:
+    """The paper's discriminator figure: held-out loss over training for these expert-set sizes."""
+
+    expert_episodes: list[int] = field(default_factory=lambda: [2, 10, 100])  # ≈ 1k / 10k / 100k in training
+    methods: list[str] = field(default_factory=lambda: ["rail", "iswbc"])
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+
+    def __post_init__(self) -> None:
+        _check(
+            all(e >= 2 for e in self.expert_episodes),
+            "expert_episodes",
+            "sizes must be >= 2 (one is held out)",
+        )
+        _check(len(self.seeds) > 0, "seeds", "must list at least one seed")
+
+
+@dataclass(frozen=True)
+class TsneConfig:
+    """The paper's t-SNE figure of expert vs supplementary states (scikit-learn's TSNE)."""
+
+    states_per_side: int = 1000  # a seeded subsample of D_E and of D_S
+    perplexity: float = 30.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(self.states_per_side >= 10, "states_per_side", "must be >= 10")
+
+
+@dataclass(frozen=True)
+class OnlineGridConfig:
+    """The paper's online comparison: every method from the offline RAIL policy of each seed, per σ; the
+    other online settings are params.yaml's `online` group."""
+
+    methods: list[str] = field(default_factory=lambda: ["rail", "rail-noutm", "bc-online", "frozen"])
+    sigmas: list[float] = field(default_factory=lambda: [0.1, 0.2])
+    stability_ema: float = 0.3  # α of the EMA in the learning-stability table: m_t = α R_t + (1 − α) m_{t−1}
+
+    def __post_init__(self) -> None:
+        from rail.config import OnlineConfig
+
+        OnlineConfig(methods=self.methods, sigmas=self.sigmas)  # the same checks as params.yaml's
+        _check(0 < self.stability_ema <= 1, "stability_ema", "must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class PaperConfig:
+    """`paper.yaml`: what the paper grid runs; every other setting comes from params.yaml's groups."""
+
+    envs: list[str] = field(default_factory=lambda: list(ENV_IDS))
+    seeds: list[int] = field(default_factory=lambda: list(range(10)))  # the paper's 10 runs per cell
+    seeds_per_cell: int = 5  # seeds stacked in one model, one task
+    methods: list[str] = field(
+        default_factory=lambda: ["bc-expert", "bc-all", "iswbc", "rail", "rail-filter"]
+    )
+    reference: str = "bc-expert"  # the method every seed-paired difference is taken to
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    discriminator_sizes: DiscriminatorSizesConfig = field(default_factory=DiscriminatorSizesConfig)
+    tsne: TsneConfig = field(default_factory=TsneConfig)
+    online: OnlineGridConfig = field(default_factory=OnlineGridConfig)
+    results: str = "results/paper"  # git-tracked per-cell results; the grid fills in what is missing
+
+    def __post_init__(self) -> None:
+        from rail.methods.offline import method_names, split_method
+
+        for env_id in self.envs:
+            _check(env_id in ENV_IDS, "envs", f"unknown env {env_id!r}; expected one of {list(ENV_IDS)}")
+        _check(len(set(self.seeds)) == len(self.seeds) > 0, "seeds", "must list distinct seeds")
+        _check(self.seeds_per_cell >= 1, "seeds_per_cell", "must be >= 1")
+        for m in [*self.methods, self.coverage.method, *self.discriminator_sizes.methods]:
+            _check(split_method(m)[0] in method_names(), "methods", f"unknown method {m!r}")
+        _check(self.reference in self.methods, "reference", "must be one of methods")
+
+
+def load_paper(path: str | Path = "paper.yaml") -> PaperConfig:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise RailError(f"{path}: file not found (run from the repository root)") from None
+    except yaml.YAMLError as exc:
+        raise RailError(f"{path}: not valid YAML: {exc}") from None
+    try:
+        return from_dict(PaperConfig, data or {}, source=str(path))
+    except _FieldError as exc:
+        raise RailError(f"{path}: field '{exc.key}': {exc}") from None
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """One env's offline data set: what the demos and density stages would build from these settings."""
+
+    env_id: str
+    demos: Any  # DemosConfig
+    density: Any  # DensityConfig
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "demos": dataclasses.asdict(self.demos),
+            "density": dataclasses.asdict(self.density),
+        }
+
+    @property
+    def key(self) -> str:
+        return config_key(self.config())
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One unit of the grid whose result is stored: a method's seed block on a data set (or a t-SNE)."""
+
+    kind: CellKind
+    data: DataSpec
+    method: str  # "" for tsne
+    seeds: tuple[int, ...]
+    settings: dict[str, Any]  # the resolved groups the result depends on besides the data
+    variant: str = ""  # what tells it apart in a label (e.g. the online σ); the key has it in settings
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "method": self.method,
+            "seeds": list(self.seeds),
+            "data": self.data.config(),
+            "settings": self.settings,
+        }
+
+    @property
+    def key(self) -> str:
+        return config_key(self.config())
+
+    @property
+    def label(self) -> str:
+        seeds = f"seeds {self.seeds[0]}-{self.seeds[-1]}" if self.seeds else ""
+        return " ".join(x for x in (self.kind, self.data.env_id, self.method, self.variant, seeds) if x)
+
+
+def config_key(config: dict[str, Any]) -> str:
+    """16 hex digits of sha256 over the canonical JSON of a resolved configuration."""
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _without_methods(group: Any) -> dict[str, Any]:
+    return {k: v for k, v in dataclasses.asdict(group).items() if k != "methods"}
+
+
+def seed_blocks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
+    return [tuple(seeds[i : i + size]) for i in range(0, len(seeds), size)]
+
+
+def data_spec(params: Params, env_id: str, **demos_changes: Any) -> DataSpec:
+    return DataSpec(env_id, dataclasses.replace(params.demos, **demos_changes), params.density)
+
+
+def offline_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell:
+    from rail.methods.offline import needs_discriminator
+
+    settings = {"policy": _without_methods(params.policy), "evaluate": dataclasses.asdict(params.evaluate)}
+    if needs_discriminator(method) is not None:
+        settings["discriminator"] = _without_methods(params.discriminator)
+    return Cell("offline", data, method, seeds, settings)
+
+
+def discriminator_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell:
+    return Cell(
+        "discriminator", data, method, seeds, {"discriminator": _without_methods(params.discriminator)}
+    )
+
+
+OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator
+
+
+def online_cell(params: Params, data: DataSpec, method: str, sigma: float, seeds: tuple[int, ...]) -> Cell:
+    online = {
+        k: v for k, v in dataclasses.asdict(params.online).items() if k not in ("methods", "sigmas", "seeds")
+    }
+    start = offline_cell(params, data, OFFLINE_START, seeds).settings
+    settings = {
+        "online": online,
+        "sigma": sigma,
+        "offline": {k: start[k] for k in ("policy", "discriminator")},
+    }
+    return Cell("online", data, method, seeds, settings, variant=f"σ={sigma:g}")
+
+
+def tsne_cell(paper: PaperConfig, data: DataSpec) -> Cell:
+    return Cell("tsne", data, "", (), {"tsne": dataclasses.asdict(paper.tsne)})
+
+
+def coverage_data(params: Params, env_id: str, tiers: list[str]) -> DataSpec:
+    sizes = params.demos.supplementary_transitions
+    return data_spec(
+        params, env_id, supplementary_transitions={t: sizes.get(t, 0) if t in tiers else 0 for t in sizes}
+    )
+
+
+def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
+    """Every cell of the paper grid, in the order they are best run: the main offline table first."""
+    from rail.methods.offline import needs_discriminator
+
+    cells: list[Cell] = []
+    blocks = seed_blocks(paper.seeds, paper.seeds_per_cell)
+    discriminators = sorted({d for m in paper.methods if (d := needs_discriminator(m)) is not None})
+    for env_id in paper.envs:
+        main = data_spec(params, env_id)
+        cells += [offline_cell(params, main, m, b) for m in paper.methods for b in blocks]
+        cells += [discriminator_cell(params, main, m, b) for m in discriminators for b in blocks]
+    for env_id in paper.envs:
+        main = data_spec(params, env_id)
+        cells += [
+            online_cell(params, main, m, sigma, b)
+            for sigma in paper.online.sigmas
+            for m in paper.online.methods
+            for b in blocks
+        ]
+    for env_id in paper.envs:
+        cells.append(tsne_cell(paper, data_spec(params, env_id)))
+        for tiers in paper.coverage.sets.values():
+            data = coverage_data(params, env_id, tiers)
+            cells += [offline_cell(params, data, paper.coverage.method, b) for b in blocks]
+    sizes = paper.discriminator_sizes
+    for env_id in paper.envs:
+        for episodes in sizes.expert_episodes:
+            data = data_spec(params, env_id, expert_episodes=episodes)
+            cells += [discriminator_cell(params, data, m, tuple(sizes.seeds)) for m in sizes.methods]
+    unique: dict[str, Cell] = {}  # cells that resolve alike are one (the full coverage set = the main grid)
+    for cell in cells:
+        unique.setdefault(cell.key, cell)
+    return list(unique.values())

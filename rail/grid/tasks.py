@@ -1,0 +1,188 @@
+"""What the grid's tasks compute. Plain functions of plain values, so that any executor can run them
+(in-process, or a Ray worker on another machine: their inputs and outputs travel through its object store).
+
+`threads` caps torch's and BLAS's threads in the task; results depend on it only through float rounding.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import torch
+from threadpoolctl import threadpool_limits
+
+from rail.data.offline import load_offline
+from rail.errors import RailError
+from rail.evaluation import evaluate_protocol
+from rail.methods.density import build_density
+from rail.methods.discriminator import fit_discriminator
+from rail.methods.offline import TrainingSet, fit, method_module, needs_discriminator
+from rail.stages.demos import run_demos
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Output:
+    """A task's value: what the driver stores (None: nothing), what downstream tasks receive, and wall
+    times (to `costs.jsonl` only)."""
+
+    stored: dict[str, Any] | None
+    carry: Any = None
+    timing: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Timed:
+    """A task's Output, its wall time and the Ray node that ran it ("" in-process); or why it failed."""
+
+    value: Output | None
+    seconds: float
+    node: str = ""
+    error: str = ""  # the task's exception, or the failed task it needed: its dependants do not run
+
+
+@contextmanager
+def _task(root: str, threads: int) -> Iterator[None]:
+    """Relative paths in the settings (zoo agents, imports) resolve against the driver's repository root."""
+    cwd = os.getcwd()
+    if Path(root).is_dir():
+        os.chdir(root)
+    torch.set_num_threads(threads)
+    try:
+        with threadpool_limits(threads):
+            yield
+    finally:
+        os.chdir(cwd)
+
+
+def timed(root: str, threads: int, fn: Callable[..., T], *args: Any) -> Timed:
+    """Run fn(*args) as a task: in `root`, on `threads` threads, timed. A failure is returned, not raised, so
+    that the rest of the grid goes on; tasks that needed a failed one fail with its message."""
+    failed = next((a.error for a in args if isinstance(a, Timed) and a.error), "")
+    if failed:
+        return Timed(None, 0.0, _ray_node(), failed)
+    start = time.monotonic()
+    try:
+        with _task(root, threads):
+            value = fn(*args)
+    except Exception as exc:
+        message = str(exc) if isinstance(exc, RailError) else f"{type(exc).__name__}: {exc}"
+        return Timed(None, time.monotonic() - start, _ray_node(), message)
+    return Timed(value, time.monotonic() - start, _ray_node())
+
+
+def _ray_node() -> str:
+    import sys
+
+    ray = sys.modules.get("ray")  # imported in a Ray worker, never by the in-process executor's tasks
+    return ray.get_runtime_context().get_node_id() if ray is not None and ray.is_initialized() else ""
+
+
+def prepare(spec: Any) -> Output:
+    """Build the demos (in a scratch folder) and the density model of a DataSpec."""
+    with tempfile.TemporaryDirectory(prefix="rail-demos-") as tmp:
+        summary = run_demos(spec.demos, spec.env_id, Path(tmp))
+        data = load_offline(Path(tmp) / spec.env_id, spec.env_id)
+    density, _, report = build_density(data, spec.density)
+    tiers = {t: {k: v for k, v in s.items() if k != "dataset_score"} for t, s in summary["tiers"].items()}
+    gmm = {side: report[side]["gmm"]["components"] for side in ("expert", "supp")}
+    return Output({"tiers": tiers, "roles": summary.get("roles"), "gmm": gmm}, TrainingSet(data, density))
+
+
+def discriminate(prepared: Timed, cell: Any) -> Output:
+    """Train a method's discriminator on a seed block; its log and weight report are kept, d and the
+    models (too large for git) go on to the tasks that need them."""
+    train = prepared.value.carry
+    cfg = _group("discriminator", cell)
+    fitted = fit_discriminator(
+        train.data,
+        train.density,
+        cell.method,
+        method_module(cell.method).discriminator_loss(cfg),
+        cfg,
+        seeds=list(cell.seeds),
+        desc=cell.label,
+    )
+    expert_rows = int((train.train & train.data.is_expert).sum())
+    stored = {"log": fitted.log, "report": fitted.report, "expert_train_rows": expert_rows}
+    return Output(stored, fitted)
+
+
+def offline(prepared: Timed, discriminator: Timed | None, cell: Any) -> Output:
+    """Train a method's seed block and evaluate it under the protocol; the policies go on (online cells)."""
+    base = prepared.value.carry
+    d = {}
+    if discriminator is not None:
+        d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
+    train = TrainingSet(base.data, base.density, d)
+    fitted = fit(cell.method, train, _group("policy", cell), seeds=list(cell.seeds), desc=cell.label)
+    results = evaluate_protocol(
+        fitted.policy, cell.data.env_id, _group("evaluate", cell), base.density.obs_std, desc=cell.label
+    )
+    return Output({"rows": fitted.rows, "final_nll": fitted.log[-1]["loss"], "evaluation": results}, fitted)
+
+
+def online(prepared: Timed, discriminator: Timed, policy: Timed, cell: Any) -> Output:
+    """Lifelong runs of one online method at one σ, one per seed of the block, from the offline RAIL policy
+    and discriminator of that seed (no MCAP: the grid keeps per-episode numbers)."""
+    from rail.methods.losses import bc_weights
+    from rail.models.nets import select_model
+    from rail.online.run import run_episodes
+    from rail.stages.online import Run, build_run, summarise
+
+    train = prepared.value.carry
+    cfg = _group("online", cell)
+    sigma = cell.settings["sigma"]
+    runs, update_seconds = {}, []
+    for k, seed in enumerate(cell.seeds):
+        run = Run(cell.data.env_id, cell.method, sigma, seed, cfg.kappa_threshold, cfg.episodes)
+        spec = build_run(
+            cfg,
+            run,
+            train.data,
+            train.density,
+            select_model(policy.value.carry.policy, k),
+            select_model(discriminator.value.carry.disc, k),
+            bc_weights(discriminator.value.carry.d[k]),
+        )
+        result = run_episodes(spec, None, desc=f"{cell.label} seed {seed}")
+        runs[str(seed)] = {"summary": summarise(result.episodes), "episodes": result.episodes}
+        update_seconds.append(round(sum(result.update_seconds), 3))
+    return Output({"runs": runs}, timing={"update_seconds": update_seconds})
+
+
+def tsne(prepared: Timed, cell: Any) -> Output:
+    """A 2-D t-SNE of a seeded subsample of expert and supplementary states (z-scored)."""
+    from sklearn.manifold import TSNE
+
+    cfg = cell.settings["tsne"]
+    data, density = prepared.value.carry.data, prepared.value.carry.density
+    rng = np.random.default_rng(cfg["seed"])
+    n = cfg["states_per_side"]
+    parts = [np.flatnonzero(data.is_expert), np.flatnonzero(~data.is_expert)]
+    idx = np.concatenate([rng.choice(p, min(n, len(p)), replace=False) for p in parts])
+    z = (data.obs[idx] - density.obs_mean) / density.obs_std
+    xy = TSNE(perplexity=cfg["perplexity"], random_state=cfg["seed"], init="pca").fit_transform(z)
+    return Output({"xy": np.round(xy, 3).tolist(), "tier": [data.tiers[t] for t in data.tier[idx]]})
+
+
+def _group(name: str, cell: Any) -> Any:
+    """A settings group of the cell as the config dataclass the library takes."""
+    from rail import config
+
+    cls = {
+        "policy": config.PolicyConfig,
+        "evaluate": config.EvaluateConfig,
+        "discriminator": config.DiscriminatorConfig,
+        "online": config.OnlineConfig,
+    }[name]
+    return config.from_dict(cls, cell.settings[name], source=f"cell {cell.label}", prefix=f"{name}.")

@@ -1,0 +1,85 @@
+"""The offline methods: one module per method, found by its name (`bc-expert` is `bc_expert.py`).
+
+A method module defines
+- `DISCRIMINATOR`: the name of the method whose discriminator gives its BC weights, or None;
+- `fit(train, cfg, *, seeds, weighting, desc) -> Fitted`: the stack of policies, one per seed;
+- and, if it trains a discriminator of its own, `discriminator_loss(cfg) -> DiscLoss`.
+`NAME-WEIGHTING` (e.g. `rail-filter`) is method NAME with another weighting of its discriminator's w.
+Adding a method = adding a module here: no stage and no config change.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from rail.data.offline import OfflineData
+from rail.errors import RailError
+from rail.methods.density import DensityModel
+from rail.models.nets import GaussianPolicy
+
+WEIGHTINGS = ("multiply", "normalize", "sample", "capped", "filter")
+
+
+@dataclass(frozen=True)
+class TrainingSet:
+    """What every offline method trains on: D_O, its density model, and the discriminators' d on every row."""
+
+    data: OfflineData
+    density: DensityModel
+    d: dict[str, np.ndarray] = field(default_factory=dict)  # discriminator name -> (seeds, M) d
+
+    @property
+    def train(self) -> np.ndarray:
+        """Rows the models train on (the held-out episodes are for measurement)."""
+        return ~self.density.holdout
+
+
+@dataclass(frozen=True)
+class Fitted:
+    policy: GaussianPolicy
+    log: list[dict[str, float]]
+    rows: int  # training rows
+    weighting: str | None  # how w entered BC, None for unweighted BC
+
+
+def method_names() -> list[str]:
+    """Every method module's name, without importing them."""
+    return sorted(
+        m.name.replace("_", "-") for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")
+    )
+
+
+def split_method(name: str) -> tuple[str, str | None]:
+    """`rail-multiply` -> ("rail", "multiply"); a plain name uses the configured weighting."""
+    for weighting in WEIGHTINGS:
+        if name.endswith(f"-{weighting}"):
+            return name[: -len(weighting) - 1], weighting
+    return name, None
+
+
+def method_module(name: str) -> ModuleType:
+    """The module of method `name` (a `NAME-WEIGHTING` row resolves to NAME's)."""
+    base, _ = split_method(name)
+    if base not in method_names():
+        raise RailError(f"unknown offline method {name!r}; expected one of {method_names()}")
+    return importlib.import_module(f"{__name__}.{base.replace('-', '_')}")
+
+
+def needs_discriminator(name: str) -> str | None:
+    return method_module(name).DISCRIMINATOR
+
+
+def trains_discriminator(name: str) -> bool:
+    return hasattr(method_module(name), "discriminator_loss")
+
+
+def fit(name: str, train: TrainingSet, cfg: Any, *, seeds: list[int], desc: str) -> Fitted:
+    """Train method `name` (cfg: the `policy` group) on `train`, one model per seed, stacked."""
+    _, weighting = split_method(name)
+    return method_module(name).fit(train, cfg, seeds=seeds, weighting=weighting or cfg.weighting, desc=desc)

@@ -1,0 +1,50 @@
+"""`rail paper`: fill the paper grid's missing cells through an executor, then write `reports/paper.md`."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from rail.config import Params
+from rail.errors import RailError
+from rail.grid.executor import make_executor
+from rail.grid.report import write_paper_report
+from rail.grid.run import default_workers, plan, plan_text, run_grid
+from rail.grid.spec import load_paper
+from rail.grid.store import ResultStore
+
+
+def run_paper(
+    params: Params,
+    paper_path: str,
+    *,
+    executor: str,
+    envs: list[str] | None,
+    plan_only: bool,
+    report_only: bool,
+) -> str:
+    start = time.monotonic()
+    paper = load_paper(paper_path)
+    if envs:
+        unknown = sorted(set(envs) - set(paper.envs))
+        if unknown:
+            raise RailError(f"--envs {unknown[0]}: not in {paper_path} field 'envs' {paper.envs}")
+        paper = dataclasses.replace(paper, envs=[e for e in paper.envs if e in envs])
+    store = ResultStore(Path(paper.results))
+    workers = default_workers()
+    if plan_only:
+        return plan_text(plan(paper, params, store), params, store, workers)
+    computed = 0
+    if not report_only:
+        runner = make_executor(executor)  # type: ignore[arg-type]
+        try:
+            threads = workers if runner.name == "local" else 1  # Ray runs one 1-CPU task per core
+            computed = len(run_grid(paper, params, runner, threads=threads).missing)
+        finally:
+            runner.close()
+    written = write_paper_report(paper, params, Path("reports"), Path("metrics") / "paper")
+    return (
+        f"paper: {computed} cell(s) computed on the {executor} executor | "
+        f"{time.monotonic() - start:.0f} s -> {written}"
+    )

@@ -1,0 +1,163 @@
+"""The paper grid: cells keyed by their resolved configuration, resumption, the report from stored cells."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Params, PolicyConfig, ZooConfig
+from rail.errors import RailError
+from rail.grid.executor import LocalExecutor
+from rail.grid.report import write_paper_report
+from rail.grid.run import plan, plan_text, run_grid
+from rail.grid.spec import PaperConfig, load_paper, paper_cells
+from rail.grid.store import ResultStore
+from tests.conftest import tiny_demos
+
+
+def tiny_params(agents_dir: Path | str = "../shared/agents") -> Params:
+    return Params(
+        envs=["Hopper-v5"],
+        demos=tiny_demos(
+            zoo=ZooConfig(agents_dir=str(agents_dir), probe_episodes=1),
+            supplementary_transitions={"medium-expert": 600, "medium": 0, "medium-replay": 0, "random": 600},
+        ),
+        density=DensityConfig(components=[2], helper_steps=20, max_fit_states=1000),
+        discriminator=DiscriminatorConfig(steps=30, lambda_warm_steps=10, log_every=10),
+        policy=PolicyConfig(steps=30, log_every=10, hidden=[32, 32]),
+        evaluate=EvaluateConfig(episodes=1, sigmas=[0.0, 0.1]),
+        online=dataclasses.replace(Params().online, methods=[], episodes=2),
+    )
+
+
+def tiny_paper(results: Path) -> PaperConfig:
+    return PaperConfig(
+        envs=["Hopper-v5"],
+        seeds=[0, 1, 2, 3],
+        seeds_per_cell=2,
+        methods=["bc-expert", "rail"],
+        coverage=dataclasses.replace(PaperConfig().coverage, sets={"ME": ["medium-expert"]}),
+        discriminator_sizes=dataclasses.replace(
+            PaperConfig().discriminator_sizes, expert_episodes=[3], methods=["rail"], seeds=[0]
+        ),
+        tsne=dataclasses.replace(PaperConfig().tsne, states_per_side=30, perplexity=5.0),
+        online=dataclasses.replace(PaperConfig().online, methods=["rail", "frozen"], sigmas=[0.1]),
+        results=str(results),
+    )
+
+
+def test_cells_are_keyed_by_their_resolved_configuration() -> None:
+    params, paper = tiny_params(), tiny_paper(Path("r"))
+    cells = paper_cells(paper, params)
+    keys = [c.key for c in cells]
+    assert len(set(keys)) == len(keys)
+    # 2 methods x 2 blocks, the coverage set x 2 blocks; rail's discriminator x 2 blocks + the size cell;
+    # t-SNE; 2 online methods x 2 blocks
+    kinds = ("offline", "discriminator", "tsne", "online")
+    assert [sum(c.kind == k for c in cells) for k in kinds] == [6, 3, 1, 4]
+    assert paper_cells(paper, params)[0].key == cells[0].key  # stable
+    changed = dataclasses.replace(params, policy=dataclasses.replace(params.policy, lr=1e-3))
+    moved = {c.key for c in paper_cells(paper, changed)}
+    # a policy setting moves the offline cells and the online ones (they start from rail's policy)
+    assert {c.key for c in cells if c.kind in ("offline", "online")}.isdisjoint(moved)
+    assert {c.key for c in cells if c.kind in ("discriminator", "tsne")} <= moved  # ... and nothing else
+    # the executor, threads and machine enter no key: keys are pure functions of the configuration
+    full = dataclasses.replace(paper.coverage, sets={"all": ["medium-expert", "random"]})
+    with_full = paper_cells(dataclasses.replace(paper, coverage=full), params)
+    assert len(with_full) == len(cells) - 2  # the full set is the main grid's data: the same cells
+
+
+def test_paper_yaml_is_checked(tmp_path: Path) -> None:
+    bad = tmp_path / "paper.yaml"
+    bad.write_text("methods: [bc-expert, nope]\n")
+    with pytest.raises(RailError, match=r"paper.yaml: field 'methods': unknown method 'nope'"):
+        load_paper(bad)
+    bad.write_text("seeds_per_cell: 0\n")
+    with pytest.raises(RailError, match="seeds_per_cell"):
+        load_paper(bad)
+    assert load_paper("paper.yaml").seeds == list(range(10))
+
+
+@pytest.mark.agents
+def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, tmp_path: Path) -> None:
+    params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
+    store = ResultStore(Path(paper.results))
+    first = run_grid(paper, params, LocalExecutor(), log=lambda _: None)
+    assert len(first.missing) == len(first.cells) == 14
+    files = {c.key: store.path(c).read_bytes() for c in first.cells}
+    lost = next(c for c in first.cells if c.kind == "offline" and c.method == "rail")
+    store.path(lost).unlink()  # as if the grid had stopped before this cell
+    assert "13 / 14 cells done" in plan_text(plan(paper, params, store), params, store, workers=2)
+    lines: list[str] = []
+    second = run_grid(paper, params, LocalExecutor(), log=lines.append)
+    assert [c.key for c in second.missing] == [lost.key]
+    # the cell and what it needs: its data set and its discriminator, nothing else
+    assert [line.split("]")[1].split()[0] for line in lines[1:]] == ["prepare", "discriminate", "offline"]
+    assert store.path(lost).read_bytes() == files[lost.key]  # the same bytes again, on one machine
+    assert not run_grid(paper, params, LocalExecutor(), log=lambda _: None).missing
+    costs = store.costs()
+    assert {c["task"] for c in costs} == {"prepare", "discriminate", "offline", "tsne", "online"}
+    assert all("seconds" not in json.loads(b)["result"] for b in files.values())  # timings stay out
+
+    reports = tmp_path / "reports"
+    write_paper_report(paper, params, reports, tmp_path / "metrics")
+    text = (reports / "paper.md").read_text()
+    assert "## Headline: offline table, `raw` noise" in text and "## Coverage" in text
+    assert (reports / "paper" / "tsne.png").stat().st_size > 10_000
+    metrics = json.loads((tmp_path / "metrics" / "offline.json").read_text())
+    cell = metrics["raw"]["Hopper-v5"]["rail"]["sigma=0.1"]
+    assert (
+        len(cell["per_seed"]) == 4 and cell["score"]["low"] <= cell["score"]["mean"] <= cell["score"]["high"]
+    )
+    assert "delta_to_bc-expert" in cell
+
+
+@pytest.mark.agents
+def test_the_grid_on_a_two_node_ray_cluster_equals_the_in_process_run(
+    agents_dir: Path, tmp_path: Path, ray_cluster: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rail.grid.executor import RayExecutor
+
+    params = tiny_params(agents_dir)
+    local, remote = tiny_paper(tmp_path / "local"), tiny_paper(tmp_path / "ray")
+    run_grid(local, params, LocalExecutor(), threads=1, log=lambda _: None)
+    monkeypatch.setenv("RAY_ADDRESS", ray_cluster)
+    executor = RayExecutor()
+    try:
+        work = run_grid(remote, params, executor, threads=1, log=lambda _: None)
+    finally:
+        executor.close()
+    for cell in work.cells:  # every cell, byte for byte (the same machine, one thread per task)
+        assert (
+            ResultStore(tmp_path / "ray").path(cell).read_bytes()
+            == ResultStore(tmp_path / "local").path(cell).read_bytes()
+        ), cell.label
+    costs = ResultStore(tmp_path / "ray").costs()
+    assert {c["executor"] for c in costs} == {"ray"}
+    assert len({c["node"] for c in costs}) == 2  # the tasks ran on both nodes
+
+
+@pytest.mark.agents
+def test_a_failing_cell_stops_neither_the_grid_nor_loses_what_finished(
+    agents_dir: Path, tmp_path: Path
+) -> None:
+    params = tiny_params(agents_dir)
+    params = dataclasses.replace(params, policy=dataclasses.replace(params.policy, filter_d=0.999))
+    paper = dataclasses.replace(
+        tiny_paper(tmp_path / "results"),
+        seeds=[0],
+        methods=["bc-expert", "rail-filter"],  # d <= 0.99 < filter_d: rail-filter's rows are all rejected
+        coverage=dataclasses.replace(PaperConfig().coverage, sets={}),
+        discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
+        online=dataclasses.replace(PaperConfig().online, methods=[]),
+    )
+    lines: list[str] = []
+    with pytest.raises(RailError, match=r"(?s)1 of 5 tasks failed.*rail-filter.*lower it"):
+        run_grid(paper, params, LocalExecutor(), log=lines.append)
+    store = ResultStore(Path(paper.results))
+    done = {c.method or c.kind for c in paper_cells(paper, params) if store.has(c)}
+    assert done == {"bc-expert", "rail", "tsne"}  # everything but the failed cell (rail: its discriminator)
+    assert any("offline Hopper-v5 rail-filter seeds 0-0 failed" in line for line in lines)
