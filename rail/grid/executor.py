@@ -33,6 +33,7 @@ class Future(Generic[T]):
 
 class Executor(Protocol):
     name: str
+    slots: int  # tasks that can run at once
 
     def submit(self, fn: Callable[..., T], *args: Any, num_cpus: float = 1) -> Future[T]:
         """Run `fn(*args)` as a task; Futures among `args` are replaced by their values."""
@@ -70,6 +71,7 @@ class LocalExecutor:
     """In this process, lazily: a task runs when its value (or a dependant's) is asked for. `num_cpus` is ignored."""
 
     name = "local"
+    slots = 1
 
     def submit(self, fn: Callable[..., T], *args: Any, num_cpus: float = 1) -> Future[T]:
         return LocalFuture(fn, args)
@@ -121,6 +123,7 @@ class RayExecutor:
                 logging_level=logging.WARNING,
                 log_to_driver=True,  # workers' prints and warnings reach the user, prefixed with the task
             )
+        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def submit(self, fn: Callable[..., T], *args: Any, num_cpus: float = 1) -> Future[T]:
         key = (fn, num_cpus)

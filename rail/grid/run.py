@@ -33,9 +33,14 @@ from rail.methods.offline import needs_discriminator
 
 @dataclass(frozen=True)
 class Task:
-    name: str  # prepare | discriminate | offline | tsne
+    name: str  # prepare | discriminate | offline | online | tsne: the function of rail.grid.tasks it runs
     data: DataSpec
     cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
+    deps: tuple[str, ...] = ()  # keys of the tasks whose values it takes, in its function's order
+
+    @property
+    def key(self) -> str:
+        return self.cell.key if self.cell else self.data.key
 
     @property
     def env_id(self) -> str:
@@ -68,21 +73,23 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
     result = Plan(cells, [c for c in cells if not store.has(c)])
     seen: set[str] = set()
 
-    def need(key: str, task: Task) -> None:
-        if key not in seen:
-            seen.add(key)
+    def need(task: Task) -> None:
+        if task.key not in seen:
+            seen.add(task.key)
             result.tasks.append(task)
 
     for cell in result.missing:
-        need(cell.data.key, Task("prepare", cell.data))
+        data = cell.data.key
+        need(Task("prepare", cell.data))
         disc = _discriminator_of(cell, params)
         if disc is not None:
-            need(disc.key, Task("discriminate", cell.data, disc))
+            need(Task("discriminate", cell.data, disc, (data,)))
         if cell.kind == "online":  # its policies: the offline RAIL cell again, even where it is stored
             start = _offline_start(cell, params)
-            need(start.key, Task("offline", cell.data, start))
-        if cell.kind != "discriminator":
-            need(cell.key, Task(cell.kind, cell.data, cell))
+            need(Task("offline", cell.data, start, (data, disc.key)))  # type: ignore[union-attr]
+            need(Task("online", cell.data, cell, (data, disc.key, start.key)))  # type: ignore[union-attr]
+        elif cell.kind != "discriminator":
+            need(Task(cell.kind, cell.data, cell, (data,) if disc is None else (data, disc.key)))
     return result
 
 
@@ -113,43 +120,41 @@ def run_grid(
     store = ResultStore(Path(paper.results))
     work = plan(paper, params, store)
     root_dir = str((root or Path.cwd()).resolve())
-    futures: dict[str, Future] = {}
-    owner: dict[int, Task] = {}
-
-    def submit(key: str, task: Task, fn: Callable[..., Any], *args: Any) -> None:
-        future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
-        futures[key], owner[id(future)] = future, task
-
-    for task in work.tasks:
-        if task.name == "prepare":
-            submit(task.data.key, task, tasks.prepare, task.data)
-            continue
-        cell = task.cell
-        assert cell is not None
-        prepared = futures[cell.data.key]
-        if task.name == "discriminate":
-            submit(cell.key, task, tasks.discriminate, prepared, cell)
-        elif task.name == "offline":
-            disc = _discriminator_of(cell, params)
-            submit(cell.key, task, tasks.offline, prepared, futures[disc.key] if disc else None, cell)
-        elif task.name == "online":
-            disc, start = _discriminator_of(cell, params), _offline_start(cell, params)
-            assert disc is not None
-            submit(cell.key, task, tasks.online, prepared, futures[disc.key], futures[start.key], cell)
-        else:
-            submit(cell.key, task, tasks.tsne, prepared, cell)
     log(
         f"paper grid: {len(work.cells)} cells, {len(work.cells) - len(work.missing)} done, "
         f"{len(work.missing)} to compute in {len(work.tasks)} tasks on the {executor.name} executor"
     )
-    failures = []
-    for i, (future, timed) in enumerate(executor.as_completed(list(futures.values())), 1):
-        task, output = owner[id(future)], timed.value
-        line = f"[{i}/{len(futures)}] {task.name} {task.label}"
+    done: dict[str, Future] = {}  # key -> the finished task's future (its value feeds its dependants)
+    failed: dict[str, str] = {}
+    queue, running = list(work.tasks), {}
+    failures, finished = [], 0
+    while queue or running:
+        # start, in plan order, every task whose inputs are ready, while there are free slots
+        for task in list(queue):
+            if any(d in failed for d in task.deps):
+                queue.remove(task)
+                failed[task.key] = failed[next(d for d in task.deps if d in failed)]
+                failures.append(f"{task.name} {task.label}: needs a task that failed")
+            elif len(running) < executor.slots and all(d in done for d in task.deps):
+                queue.remove(task)
+                payload = task.cell if task.cell is not None else task.data
+                args = (payload, *(done[d] for d in task.deps))
+                fn = getattr(tasks, task.name)
+                future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
+                running[id(future)] = (future, task)
+        if not running:
+            break
+        future, timed = next(executor.as_completed([f for f, _ in running.values()]))
+        _, task = running.pop(id(future))
+        finished += 1
+        line = f"[{finished}/{len(work.tasks)}] {task.name} {task.label}"
+        output = timed.value
         if output is None:
+            failed[task.key] = timed.error
             failures.append(f"{task.name} {task.label}: {timed.error}")
             log(f"{line} failed: {timed.error}")
             continue
+        done[task.key] = future
         store.record_cost(task, timed.seconds, executor.name, output.timing, timed.node)
         if task.name == "prepare":
             store.save_data(task.data, output.stored)
@@ -158,7 +163,7 @@ def run_grid(
         log(f"{line} ({timed.seconds:.0f} s)")
     if failures:
         raise RailError(
-            f"{len(failures)} of {len(futures)} tasks failed (every other result is stored; fix and rerun "
+            f"{len(failures)} of {len(work.tasks)} tasks failed (every other result is stored; fix and rerun "
             "`rail paper` to compute what is missing):\n  " + "\n  ".join(dict.fromkeys(failures))
         )
     return work

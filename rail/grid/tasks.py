@@ -66,10 +66,7 @@ def _task(root: str, threads: int) -> Iterator[None]:
 
 def timed(root: str, threads: int, fn: Callable[..., T], *args: Any) -> Timed:
     """Run fn(*args) as a task: in `root`, on `threads` threads, timed. A failure is returned, not raised, so
-    that the rest of the grid goes on; tasks that needed a failed one fail with its message."""
-    failed = next((a.error for a in args if isinstance(a, Timed) and a.error), "")
-    if failed:
-        return Timed(None, 0.0, _ray_node(), failed)
+    that the rest of the grid goes on."""
     start = time.monotonic()
     try:
         with _task(root, threads):
@@ -98,7 +95,7 @@ def prepare(spec: Any) -> Output:
     return Output({"tiers": tiers, "roles": summary.get("roles"), "gmm": gmm}, TrainingSet(data, density))
 
 
-def discriminate(prepared: Timed, cell: Any) -> Output:
+def discriminate(cell: Any, prepared: Timed) -> Output:
     """Train a method's discriminator on a seed block; its log and weight report are kept, d and the
     models (too large for git) go on to the tasks that need them."""
     train = prepared.value.carry
@@ -117,7 +114,7 @@ def discriminate(prepared: Timed, cell: Any) -> Output:
     return Output(stored, fitted)
 
 
-def offline(prepared: Timed, discriminator: Timed | None, cell: Any) -> Output:
+def offline(cell: Any, prepared: Timed, discriminator: Timed | None = None) -> Output:
     """Train a method's seed block and evaluate it under the protocol; the policies go on (online cells)."""
     base = prepared.value.carry
     d = {}
@@ -131,7 +128,7 @@ def offline(prepared: Timed, discriminator: Timed | None, cell: Any) -> Output:
     return Output({"rows": fitted.rows, "final_nll": fitted.log[-1]["loss"], "evaluation": results}, fitted)
 
 
-def online(prepared: Timed, discriminator: Timed, policy: Timed, cell: Any) -> Output:
+def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> Output:
     """Lifelong runs of one online method at one σ, one per seed of the block, from the offline RAIL policy
     and discriminator of that seed (no MCAP: the grid keeps per-episode numbers)."""
     from rail.methods.losses import bc_weights
@@ -160,7 +157,7 @@ def online(prepared: Timed, discriminator: Timed, policy: Timed, cell: Any) -> O
     return Output({"runs": runs}, timing={"update_seconds": update_seconds})
 
 
-def tsne(prepared: Timed, cell: Any) -> Output:
+def tsne(cell: Any, prepared: Timed) -> Output:
     """A 2-D t-SNE of a seeded subsample of expert and supplementary states (z-scored)."""
     from sklearn.manifold import TSNE
 
