@@ -381,6 +381,9 @@ class Params:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     online: OnlineConfig = field(default_factory=OnlineConfig)
     kappa_sweep: KappaSweepConfig = field(default_factory=KappaSweepConfig)
+    # settings of the offline methods that have their own (a `Settings` dataclass in the method's module):
+    # {NAME: {field: value}}; a method absent here takes its defaults
+    methods: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _check(len(self.envs) > 0, "envs", "must list at least one env")
@@ -395,6 +398,17 @@ class Params:
             "seeds",
             "must list distinct seeds",
         )
+        for name, options in self.methods.items():
+            _check(name in _offline_methods().method_names(), f"methods.{name}", "unknown offline method")
+            _check(
+                _offline_methods().settings_class(name) is not None,
+                f"methods.{name}",
+                "this method has no settings of its own",
+            )
+            try:
+                from_dict(_offline_methods().settings_class(name), options, source="", prefix="")
+            except RailError as exc:
+                raise _FieldError(f"methods.{name}", str(exc).removeprefix(": ")) from None
         for method in self.policy.methods:
             disc = _offline_methods().needs_discriminator(method)
             _check(
@@ -468,6 +482,8 @@ def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "") -> T:
 
 def _coerce(hint: Any, value: Any, source: str, key: str) -> Any:
     origin, args = get_origin(hint), get_args(hint)
+    if hint is Any:  # checked where it is used (e.g. a method's own settings)
+        return value
     if dataclasses.is_dataclass(hint):
         return from_dict(hint, value, source=source, prefix=f"{key}.")  # type: ignore[arg-type]
     if origin in (Union, types.UnionType):

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from rail import stats
 from rail.config import Params
@@ -169,12 +170,32 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
     )
     if far:
         text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper: " + "; ".join(far) + ".\n"
+        text += "".join(f"- {cause}\n" for cause in far_causes(grid, far))
     text += (
         f"\nSeed-paired difference to {ref} [95% CI]; * = the CI excludes 0 (a real difference), "
         "no * = not distinguishable from noise at these seeds:\n\n"
         + markdown_table(["env", "σ", *(m for m in methods if m != ref)], delta_rows)
     )
     return text + aggregate_section(grid, by_env, space, metrics)
+
+
+# Causes measured here (README, "Why the faithful weighting falls short"), for methods far from the paper.
+MEASURED_CAUSES = {
+    "rail": "rail: minibatches drawn ∝ w dwell on few rows (w varies 12× within D_E; an effective batch of ≈ 5 "
+    "of 64), measured on Hopper; `rail-filter` draws uniformly from the rows with d > 0.5 instead.",
+}
+
+
+def far_causes(grid: Grid, far: list[str]) -> list[str]:
+    """Likely causes of the far cells where one was measured: the method's, and an expert tier that itself
+    scores well below the paper's demonstrations (D4RL score of D_E's mean return, under 90)."""
+    causes = [text for m, text in MEASURED_CAUSES.items() if any(f" {m} " in line for line in far)]
+    for env_id in grid.paper.envs:
+        summary = grid.store.load_data(data_spec(grid.params, env_id))
+        expert = summary["tiers"]["expert"]["d4rl_score"] if summary else None
+        if expert is not None and expert < 90 and any(line.startswith(env_id) for line in far):
+            causes.append(f"{env_id}: the expert demonstrations themselves score {expert:.0f} (D4RL).")
+    return causes
 
 
 def aggregate_section(
@@ -277,7 +298,7 @@ def tsne_figure(grid: Grid, path: Path) -> int:
     envs = [e for e in grid.paper.envs if grid.store.has(tsne_cell(grid.paper, data_spec(grid.params, e)))]
     if not envs:
         return 0
-    fig = Figure(figsize=(4.5 * len(envs), 4.2))
+    fig = Figure(figsize=(4.5 * len(envs), 4.2), layout="constrained")
     axes = fig.subplots(1, len(envs), squeeze=False)[0]
     for ax, env_id in zip(axes, envs, strict=True):
         result = grid.store.load(tsne_cell(grid.paper, data_spec(grid.params, env_id)))
@@ -295,20 +316,23 @@ def tsne_figure(grid: Grid, path: Path) -> int:
 def discriminator_figure(grid: Grid, path: Path) -> int:
     sizes = grid.paper.discriminator_sizes
     panels = 0
-    fig = Figure(figsize=(4.5 * len(sizes.expert_episodes), 3.4 * len(grid.paper.envs)))
+    fig = Figure(figsize=(4.5 * len(sizes.expert_episodes), 3.4 * len(grid.paper.envs)), layout="constrained")
     axes = fig.subplots(len(grid.paper.envs), len(sizes.expert_episodes), squeeze=False)
     for r, env_id in enumerate(grid.paper.envs):
         for c, episodes in enumerate(sizes.expert_episodes):
             ax = axes[r][c]
             data = data_spec(grid.params, env_id, expert_episodes=episodes)
+            rows = ""
             for method in sizes.methods:
                 result = grid.store.load(discriminator_cell(grid.params, data, method, tuple(sizes.seeds)))
                 if result is None:
                     continue
                 log = result["log"]
+                if "expert_train_rows" in result:
+                    rows = f" ({result['expert_train_rows']:,} in training)"
                 ax.plot([x["step"] for x in log], [x["disc_loss_held_out"] for x in log], label=method)
                 panels += 1
-            ax.set(title=f"{env_id}, D_E = {episodes} episodes", xlabel="discriminator step")
+            ax.set(title=f"{env_id}, D_E = {episodes} episodes{rows}", xlabel="discriminator step")
             ax.set_ylabel("held-out L_disc")
             ax.grid(alpha=0.3)
             if ax.lines:
@@ -448,7 +472,7 @@ def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path:
     """Score over episodes, mean over seeds with a 95% bootstrap band, one panel per env and σ."""
     envs = sorted({e for e, _ in curves}, key=list(dict.fromkeys(e for e, _ in curves)).index)
     sigmas = sorted({s for _, s in curves})
-    fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)))
+    fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)), layout="constrained")
     axes = fig.subplots(len(envs), len(sigmas), squeeze=False)
     for (env_id, sigma), methods in curves.items():
         ax = axes[envs.index(env_id)][sigmas.index(sigma)]
@@ -458,6 +482,7 @@ def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path:
             ax.plot(x, [c.mean for c in ci], label=f"{m} ({scores.shape[0]} seeds)")
             ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], alpha=0.15)
         ax.set(title=f"{env_id}, σ = {sigma:g}", xlabel="episode", ylabel="D4RL score")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     save_figure(fig, path)

@@ -201,11 +201,13 @@ def data_spec(params: Params, env_id: str, **demos_changes: Any) -> DataSpec:
 
 
 def offline_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell:
-    from rail.methods.offline import needs_discriminator
+    from rail.methods.offline import method_settings, needs_discriminator
 
     settings = {"policy": _without_methods(params.policy), "evaluate": dataclasses.asdict(params.evaluate)}
     if needs_discriminator(method) is not None:
         settings["discriminator"] = _without_methods(params.discriminator)
+    if (options := method_settings(method, params.methods)) is not None:
+        settings["method"] = dataclasses.asdict(options)  # only this method's cells depend on its settings
     return Cell("offline", data, method, seeds, settings)
 
 

@@ -24,7 +24,14 @@ from rail.errors import RailError
 from rail.evaluation import evaluate_protocol
 from rail.methods.density import build_density
 from rail.methods.discriminator import fit_discriminator
-from rail.methods.offline import TrainingSet, fit, method_module, needs_discriminator
+from rail.methods.offline import (
+    TrainingSet,
+    fit,
+    method_module,
+    method_settings,
+    needs_discriminator,
+    split_method,
+)
 from rail.stages.demos import run_demos
 
 T = TypeVar("T")
@@ -121,7 +128,11 @@ def offline(cell: Any, prepared: Timed, discriminator: Timed | None = None) -> O
     if discriminator is not None:
         d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
     train = TrainingSet(base.data, base.density, d)
-    fitted = fit(cell.method, train, _group("policy", cell), seeds=list(cell.seeds), desc=cell.label)
+    options = None
+    if "method" in cell.settings:
+        options = method_settings(cell.method, {split_method(cell.method)[0]: cell.settings["method"]})
+    policy_cfg = _group("policy", cell)
+    fitted = fit(cell.method, train, policy_cfg, seeds=list(cell.seeds), options=options, desc=cell.label)
     results = evaluate_protocol(
         fitted.policy, cell.data.env_id, _group("evaluate", cell), base.density.obs_std, desc=cell.label
     )

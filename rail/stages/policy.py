@@ -13,7 +13,7 @@ from rail.errors import RailError
 from rail.io import atomic_dir
 from rail.methods.density import DensityModel
 from rail.methods.losses import bc_weights
-from rail.methods.offline import TrainingSet, fit, needs_discriminator
+from rail.methods.offline import TrainingSet, fit, method_settings, needs_discriminator
 from rail.models.nets import save_model
 from rail.paths import demos_dir, density_dir, discriminator_dir, policy_dir
 from rail.telemetry.tables import write_tsv
@@ -59,7 +59,10 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
     start = time.monotonic()
     cfg = params.policy
     train = training_set(params, env_id, method)
-    fitted = fit(method, train, cfg, seeds=list(params.seeds), desc=f"policy {env_id} {method}")
+    options = method_settings(method, params.methods)
+    fitted = fit(
+        method, train, cfg, seeds=list(params.seeds), options=options, desc=f"policy {env_id} {method}"
+    )
     seconds = time.monotonic() - start
     out = policy_dir(env_id, method)
     fingerprint = train.data.fingerprint

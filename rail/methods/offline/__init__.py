@@ -2,8 +2,10 @@
 
 A method module defines
 - `DISCRIMINATOR`: the name of the method whose discriminator gives its BC weights, or None;
-- `fit(train, cfg, *, seeds, weighting, desc) -> Fitted`: the stack of policies, one per seed;
-- and, if it trains a discriminator of its own, `discriminator_loss(cfg) -> DiscLoss`.
+- `fit(train, cfg, *, seeds, weighting, options, desc) -> Fitted`: the stack of policies, one per seed;
+- if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg) -> DiscLoss`;
+- if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
+  reaches `fit` as `options`, and only this method's grid cells have it in their key.
 `NAME-WEIGHTING` (e.g. `rail-filter`) is method NAME with another weighting of its discriminator's w.
 Adding a method = adding a module here: no stage and no config change.
 """
@@ -79,7 +81,27 @@ def trains_discriminator(name: str) -> bool:
     return hasattr(method_module(name), "discriminator_loss")
 
 
-def fit(name: str, train: TrainingSet, cfg: Any, *, seeds: list[int], desc: str) -> Fitted:
-    """Train method `name` (cfg: the `policy` group) on `train`, one model per seed, stacked."""
+def settings_class(name: str) -> type | None:
+    return getattr(method_module(name), "Settings", None)
+
+
+def method_settings(name: str, methods: dict[str, dict[str, Any]]) -> Any:
+    """The method's own settings from params.yaml's `methods` group (defaults where absent), or None."""
+    from rail.config import from_dict
+
+    cls = settings_class(name)
+    base, _ = split_method(name)
+    return (
+        None
+        if cls is None
+        else from_dict(cls, methods.get(base, {}), source="params.yaml", prefix=f"methods.{base}.")
+    )
+
+
+def fit(name: str, train: TrainingSet, cfg: Any, *, seeds: list[int], options: Any, desc: str) -> Fitted:
+    """Train method `name` (cfg: the `policy` group; options: its own settings) on `train`, seeds stacked."""
     _, weighting = split_method(name)
-    return method_module(name).fit(train, cfg, seeds=seeds, weighting=weighting or cfg.weighting, desc=desc)
+    module = method_module(name)
+    return module.fit(
+        train, cfg, seeds=seeds, weighting=weighting or cfg.weighting, options=options, desc=desc
+    )

@@ -9,5 +9,7 @@ from rail.methods.offline._clone import clone
 DISCRIMINATOR = None
 
 
-def fit(train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, desc: str) -> Fitted:
+def fit(
+    train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: None, desc: str
+) -> Fitted:
     return clone(train, train.train, None, cfg, seeds=seeds, desc=desc)

@@ -15,5 +15,7 @@ def discriminator_loss(cfg: DiscriminatorConfig) -> DiscLoss:
     return DiscLoss(regularise=False, grad_penalty=cfg.iswbc_grad_penalty)
 
 
-def fit(train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, desc: str) -> Fitted:
+def fit(
+    train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: None, desc: str
+) -> Fitted:
     return weighted_clone(train, DISCRIMINATOR, weighting, cfg, seeds=seeds, desc=desc)

@@ -17,5 +17,7 @@ def discriminator_loss(cfg: DiscriminatorConfig) -> DiscLoss:
     return DiscLoss(regularise=True, grad_penalty=0.0)
 
 
-def fit(train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, desc: str) -> Fitted:
+def fit(
+    train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: None, desc: str
+) -> Fitted:
     return weighted_clone(train, DISCRIMINATOR, weighting, cfg, seeds=seeds, desc=desc)
