@@ -57,6 +57,7 @@ stages:
     params:
       - seeds
       - discriminator
+      - methods
     outs:
       - data/discriminator/${item.env}/${item.method}
     plots:
@@ -85,6 +86,7 @@ stages:
     params:
       - seeds
       - policy
+      - methods
     outs:
       - data/policy/${item.env}/${item.method}
 

@@ -100,3 +100,5 @@ kappa_sweep:
   sigma: 0.1
   seed: 0                   # the offline seed deployed
   episodes: 5
+
+methods: {}   # settings of offline methods that have their own (a Settings class in rail/methods/offline/NAME.py): {NAME: {field: value}}

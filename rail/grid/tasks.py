@@ -111,7 +111,7 @@ def discriminate(cell: Any, prepared: Timed) -> Output:
         train.data,
         train.density,
         cell.method,
-        method_module(cell.method).discriminator_loss(cfg),
+        method_module(cell.method).discriminator_loss(cfg, _options(cell)),
         cfg,
         seeds=list(cell.seeds),
         desc=cell.label,
@@ -128,11 +128,10 @@ def offline(cell: Any, prepared: Timed, discriminator: Timed | None = None) -> O
     if discriminator is not None:
         d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
     train = TrainingSet(base.data, base.density, d)
-    options = None
-    if "method" in cell.settings:
-        options = method_settings(cell.method, {split_method(cell.method)[0]: cell.settings["method"]})
     policy_cfg = _group("policy", cell)
-    fitted = fit(cell.method, train, policy_cfg, seeds=list(cell.seeds), options=options, desc=cell.label)
+    fitted = fit(
+        cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label
+    )
     results = evaluate_protocol(
         fitted.policy, cell.data.env_id, _group("evaluate", cell), base.density.obs_std, desc=cell.label
     )
@@ -181,6 +180,13 @@ def tsne(cell: Any, prepared: Timed) -> Output:
     z = (data.obs[idx] - density.obs_mean) / density.obs_std
     xy = TSNE(perplexity=cfg["perplexity"], random_state=cfg["seed"], init="pca").fit_transform(z)
     return Output({"xy": np.round(xy, 3).tolist(), "tier": [data.tiers[t] for t in data.tier[idx]]})
+
+
+def _options(cell: Any) -> Any:
+    """The cell method's own settings (None for a method without)."""
+    if "method" not in cell.settings:
+        return None
+    return method_settings(cell.method, {split_method(cell.method)[0]: cell.settings["method"]})
 
 
 def _group(name: str, cell: Any) -> Any:

@@ -13,7 +13,7 @@ from rail.data.offline import load_offline
 from rail.io import atomic_dir, atomic_path
 from rail.methods.density import DensityModel
 from rail.methods.discriminator import fit_discriminator
-from rail.methods.offline import method_module
+from rail.methods.offline import method_module, method_settings
 from rail.models.nets import save_model
 from rail.paths import demos_dir, density_dir, discriminator_dir
 from rail.telemetry.tables import write_tsv
@@ -30,7 +30,7 @@ def run_discriminator(params: Params, env_id: str, method: str) -> str:
         data,
         density,
         method,
-        method_module(method).discriminator_loss(cfg),
+        method_module(method).discriminator_loss(cfg, method_settings(method, params.methods)),
         cfg,
         seeds=list(params.seeds),
         desc=f"discriminator {env_id} {method}",

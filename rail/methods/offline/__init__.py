@@ -3,7 +3,7 @@
 A method module defines
 - `DISCRIMINATOR`: the name of the method whose discriminator gives its BC weights, or None;
 - `fit(train, cfg, *, seeds, weighting, options, desc) -> Fitted`: the stack of policies, one per seed;
-- if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg) -> DiscLoss`;
+- if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg, options) -> DiscLoss`;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
   reaches `fit` as `options`, and only this method's grid cells have it in their key.
 `NAME-WEIGHTING` (e.g. `rail-filter`) is method NAME with another weighting of its discriminator's w.

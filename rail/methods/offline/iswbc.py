@@ -11,7 +11,7 @@ from rail.methods.offline._clone import weighted_clone
 DISCRIMINATOR = "iswbc"
 
 
-def discriminator_loss(cfg: DiscriminatorConfig) -> DiscLoss:
+def discriminator_loss(cfg: DiscriminatorConfig, options: None) -> DiscLoss:
     return DiscLoss(regularise=False, grad_penalty=cfg.iswbc_grad_penalty)
 
 

@@ -13,7 +13,7 @@ from rail.methods.offline._clone import weighted_clone
 DISCRIMINATOR = "rail"
 
 
-def discriminator_loss(cfg: DiscriminatorConfig) -> DiscLoss:
+def discriminator_loss(cfg: DiscriminatorConfig, options: None) -> DiscLoss:
     return DiscLoss(regularise=True, grad_penalty=0.0)
 
 
