@@ -108,16 +108,14 @@ def by_value() -> Iterator[None]:
 
 
 @pytest.fixture
-def on_cluster(
-    ray_cluster: str, by_value: None, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> Iterator[Executor]:
-    """A RayExecutor on the two-node cluster, its driver in an empty folder.
+def on_cluster(ray_cluster: str, by_value: None, monkeypatch: pytest.MonkeyPatch) -> Iterator[Executor]:
+    """A RayExecutor on the two-node cluster, its driver in the checkout (as `make paper` runs it).
 
-    Ray puts the driver's folder on the workers' sys.path; from an empty one, `rail` can only come from the
-    shipped package (else the editable install's, another checkout's).
+    Ray would put the driver's folder, the live checkout, first on the workers' sys.path; the executor's
+    empty working_dir prevents that, so `rail` comes from the shipped (frozen) package.
     """
     monkeypatch.setenv("RAY_ADDRESS", ray_cluster)
-    monkeypatch.chdir(tmp_path)
+    monkeypatch.chdir(Path(rail.__file__).parents[1])
     executor = make_executor("ray")
     yield executor
     executor.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, Literal, Protocol, TypeVar
@@ -118,7 +119,10 @@ class RayExecutor:
                 # "local": a new instance, never the last `ray start` cluster of this machine (what None finds)
                 address=address or "local",
                 num_cpus=None if address else (num_cpus or os.cpu_count()),
-                runtime_env={"py_modules": [str(RAIL_DIR)]},
+                # the package as it is now, frozen for the run (a checkout edited meanwhile changes nothing); an
+                # empty working_dir keeps Ray from putting the driver's folder (the live checkout) first on
+                # the workers' sys.path
+                runtime_env={"py_modules": [str(RAIL_DIR)], "working_dir": _empty_dir()},
                 include_dashboard=False,
                 logging_level=logging.WARNING,
                 log_to_driver=True,  # workers' prints and warnings reach the user, prefixed with the task
@@ -155,6 +159,12 @@ class RayExecutor:
         if self._owner and self._ray.is_initialized():
             self._ray.shutdown()
         self._owner = False
+
+
+def _empty_dir() -> str:
+    path = Path(tempfile.mkdtemp(prefix="rail-ray-job-"))
+    (path / "README").write_text("The Ray job's working_dir: empty on purpose (rail.grid.executor).\n")
+    return str(path)
 
 
 def make_executor(name: Literal["local", "ray"], *, num_cpus: int | None = None) -> Executor:
