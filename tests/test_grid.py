@@ -161,3 +161,20 @@ def test_a_failing_cell_stops_neither_the_grid_nor_loses_what_finished(
     done = {c.method or c.kind for c in paper_cells(paper, params) if store.has(c)}
     assert done == {"bc-expert", "rail", "tsne"}  # everything but the failed cell (rail: its discriminator)
     assert any("offline Hopper-v5 rail-filter seeds 0-0 failed" in line for line in lines)
+
+
+def test_rail_paper_plan_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rail.cli import main
+
+    paper = tmp_path / "paper.yaml"
+    paper.write_text(f"envs: [Hopper-v5]\nseeds: [0, 1]\nresults: {tmp_path / 'results'}\n")
+    assert main(["paper", "--paper", str(paper), "--plan"]) == 0
+    out = capsys.readouterr().out
+    assert (
+        "offline        Hopper-v5           0        8" in out and "0 / " in out
+    )  # 5 methods + 3 coverage sets
+    assert main(["paper", "--paper", str(paper), "--plan", "--envs", "Ant-v5"]) == 2
+    assert "--envs Ant-v5: not in" in capsys.readouterr().err
+    paper.write_text("seeds: [0, 0]\n")
+    assert main(["paper", "--paper", str(paper), "--plan"]) == 2
+    assert "paper.yaml: field 'seeds': must list distinct seeds" in capsys.readouterr().err
