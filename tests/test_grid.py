@@ -46,6 +46,7 @@ def tiny_paper(results: Path) -> PaperConfig:
         tsne=dataclasses.replace(PaperConfig().tsne, states_per_side=30, perplexity=5.0),
         online=dataclasses.replace(PaperConfig().online, methods=["rail", "frozen"], sigmas=[0.1]),
         results=str(results),
+        cache=str(results.with_name(f"{results.name}-cache")),
     )
 
 

@@ -137,8 +137,8 @@ def run_grid(
                 failures.append(f"{task.name} {task.label}: needs a task that failed")
             elif len(running) < executor.slots and all(d in done for d in task.deps):
                 queue.remove(task)
-                payload = task.cell if task.cell is not None else task.data
-                args = (payload, *(done[d] for d in task.deps))
+                payload = (task.cell,) if task.cell is not None else (task.data, paper.cache)
+                args = (*payload, *(done[d] for d in task.deps))
                 fn = getattr(tasks, task.name)
                 future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
                 running[id(future)] = (future, task)

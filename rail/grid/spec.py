@@ -106,6 +106,9 @@ class PaperConfig:
     tsne: TsneConfig = field(default_factory=TsneConfig)
     online: OnlineGridConfig = field(default_factory=OnlineGridConfig)
     results: str = "results/paper"  # git-tracked per-cell results; the grid fills in what is missing
+    cache: str = (
+        "data/grid"  # each node's scratch copy of the data sets it built (demos + density), unversioned
+    )
 
     def __post_init__(self) -> None:
         from rail.methods.offline import method_names, split_method

@@ -6,8 +6,8 @@
 
 from __future__ import annotations
 
+import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -22,7 +22,8 @@ from threadpoolctl import threadpool_limits
 from rail.data.offline import load_offline
 from rail.errors import RailError
 from rail.evaluation import evaluate_protocol
-from rail.methods.density import build_density
+from rail.io import atomic_dir
+from rail.methods.density import DensityModel, build_density
 from rail.methods.discriminator import fit_discriminator
 from rail.methods.offline import (
     TrainingSet,
@@ -91,15 +92,27 @@ def _ray_node() -> str:
     return ray.get_runtime_context().get_node_id() if ray is not None and ray.is_initialized() else ""
 
 
-def prepare(spec: Any) -> Output:
-    """Build the demos (in a scratch folder) and the density model of a DataSpec."""
-    with tempfile.TemporaryDirectory(prefix="rail-demos-") as tmp:
-        summary = run_demos(spec.demos, spec.env_id, Path(tmp))
-        data = load_offline(Path(tmp) / spec.env_id, spec.env_id)
-    density, _, report = build_density(data, spec.density)
-    tiers = {t: {k: v for k, v in s.items() if k != "dataset_score"} for t, s in summary["tiers"].items()}
-    gmm = {side: report[side]["gmm"]["components"] for side in ("expert", "supp")}
-    return Output({"tiers": tiers, "roles": summary.get("roles"), "gmm": gmm}, TrainingSet(data, density))
+def prepare(spec: Any, cache: str) -> Output:
+    """An env's data set (demos + density model), from this node's cache `cache/<key>/` or built into it.
+    The cache is scratch, never versioned; either way the arrays are read back from its files."""
+    folder = Path(cache) / spec.key
+    if not (folder / "summary.json").exists():
+        _build_data(spec, folder)
+    data = load_offline(folder / spec.env_id, spec.env_id)
+    density = DensityModel.load(folder / "density.npz")
+    density.check(data, folder / "density.npz")
+    return Output(json.loads((folder / "summary.json").read_text()), TrainingSet(data, density))
+
+
+def _build_data(spec: Any, folder: Path) -> None:
+    with atomic_dir(folder) as work:
+        summary = run_demos(spec.demos, spec.env_id, work)
+        density, _, report = build_density(load_offline(work / spec.env_id, spec.env_id), spec.density)
+        density.save(work / "density.npz")
+        tiers = {t: {k: v for k, v in s.items() if k != "dataset_score"} for t, s in summary["tiers"].items()}
+        gmm = {side: report[side]["gmm"]["components"] for side in ("expert", "supp")}
+        record = {"tiers": tiers, "roles": summary.get("roles"), "gmm": gmm}
+        (work / "summary.json").write_text(json.dumps(record, indent=1) + "\n")
 
 
 def discriminate(cell: Any, prepared: Timed) -> Output:
