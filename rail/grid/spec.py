@@ -212,9 +212,12 @@ def offline_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, 
 
 
 def discriminator_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell:
-    return Cell(
-        "discriminator", data, method, seeds, {"discriminator": _without_methods(params.discriminator)}
-    )
+    from rail.methods.offline import method_settings
+
+    settings = {"discriminator": _without_methods(params.discriminator)}
+    if (options := method_settings(method, params.methods)) is not None:
+        settings["method"] = dataclasses.asdict(options)  # its discriminator_loss reads them
+    return Cell("discriminator", data, method, seeds, settings)
 
 
 OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator

@@ -1,13 +1,16 @@
 """Training the discriminator d_φ(s, a) that tells expert from supplementary demonstrations.
 
-RAIL: L = L_disc + λ(t) · L_reg, with L_reg pulling d towards the density-ratio target η̂ on D_O.
-ISWBC: L = L_disc + g · E[‖∇_{(s,a)} logit‖²] (a gradient penalty), no regulariser.
-Both: L_disc = E_{D_E}[−log d] + E_{D_S}[−c · log(1 − d)], d clipped to [0.01, 0.99].
+RAIL: L = L_disc + λ(t) · L_reg, with L_reg pulling d towards the density-ratio target η̂ on D_O;
+L_disc = E_{D_E}[−log d] + E_{D_S}[−c · log(1 − d)], d clipped to [0.01, 0.99].
+ISWBC (liziniu/ISWBC, mujoco/iswbc.py): D_E against the union D_O = D_E ∪ D_S, L_disc on the logits, plus
+g · E[(‖∇_x cost(x)‖ − 1)²] on interpolates x (docs/baselines/iswbc.md). `DiscLoss` says which.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -18,18 +21,48 @@ from rail.data.offline import OfflineData
 from rail.envs import episode_seed
 from rail.errors import RailError
 from rail.methods.density import DensityModel
-from rail.methods.losses import bc_weights, disc_loss, reg_lambda, reg_loss
+from rail.methods.losses import (
+    bc_weights,
+    disc_loss,
+    disc_loss_logits,
+    iswbc_cost,
+    one_centred_penalty,
+    reg_lambda,
+    reg_loss,
+)
 from rail.models.nets import Discriminator
 
 MAX_EVAL_ROWS = 5000  # held-out rows per side the log measures on
 
 
 @dataclass(frozen=True)
+class DiscSetup:
+    """A method's own network, optimiser, batch and clip in place of the `discriminator` group's (None: the
+    group's)."""
+
+    hidden: list[int] | None = None
+    lr: float | None = None
+    batch_size: int | None = None  # per side: positives and negatives each
+    clip: float | None = None
+
+    def apply(self, cfg: DiscriminatorConfig) -> DiscriminatorConfig:
+        changes = {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+        return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+@dataclass(frozen=True)
 class DiscLoss:
-    """What a method adds to L_disc (its module's `discriminator_loss`)."""
+    """What a method's discriminator is trained on and with (its module's `discriminator_loss`); the defaults
+    are RAIL's."""
 
     regularise: bool  # RAIL's λ(t) · L_reg
-    grad_penalty: float  # ISWBC's gradient-penalty coefficient (0 = none)
+    grad_penalty: float  # the gradient-penalty coefficient (0 = none)
+    negatives: Literal["supp", "all"] = "supp"  # D_S, or the union D_O = D_E ∪ D_S (ISWBC)
+    # zero_centred: E‖∇_(s,a) logit‖² on the minibatch, (s, a) raw; one_centred: ISWBC's (‖∇_x cost‖ − 1)²
+    # on interpolates x between positives and negatives and between negatives, x = (z-scored s, a)
+    penalty: Literal["zero_centred", "one_centred"] = "zero_centred"
+    from_logits: bool = False  # L_disc on the unclipped sigmoid (BCE on logits) instead of the clipped d
+    setup: DiscSetup = field(default_factory=DiscSetup)
 
 
 @dataclass(frozen=True)
@@ -64,6 +97,27 @@ def _gradient_penalty(disc: Discriminator, obs: torch.Tensor, action: torch.Tens
     logit = disc.logit(obs, action)
     g_obs, g_act = torch.autograd.grad(logit.sum(), (obs, action), create_graph=True)
     return (g_obs.pow(2).sum(-1) + g_act.pow(2).sum(-1)).mean(-1)
+
+
+def _interpolated_penalty(
+    disc: Discriminator,
+    positives: tuple[torch.Tensor, torch.Tensor],
+    negatives: tuple[torch.Tensor, torch.Tensor],
+    generator: torch.Generator,
+) -> torch.Tensor:
+    """ISWBC's penalty (mujoco/iswbc.py:76-88): one u ~ U(0, 1) per row mixes positive with negative and a
+    shuffled negative with negative; the gradient of cost = log(1/(σ + ε₂) − 1 + ε₂) at these points, with
+    respect to the network's input (z-scored s, a), is pulled to norm 1. Equal batch sizes per side."""
+    x_pos = torch.cat([disc.z(positives[0]), positives[1]], -1)
+    x_neg = torch.cat([disc.z(negatives[0]), negatives[1]], -1)
+    n, b, _ = x_neg.shape
+    u = torch.rand(n, b, 1, generator=generator)
+    shuffled = x_neg.gather(1, torch.rand(n, b, generator=generator).argsort(1)[..., None].expand_as(x_neg))
+    mixed = torch.cat([u * x_pos + (1 - u) * x_neg, u * shuffled + (1 - u) * x_neg], 1).detach()
+    mixed.requires_grad_(True)
+    cost = iswbc_cost(disc.net(mixed).squeeze(-1))
+    (grad,) = torch.autograd.grad(cost.sum(), mixed, create_graph=True)
+    return one_centred_penalty(grad)
 
 
 @torch.no_grad()
@@ -114,8 +168,13 @@ def train_discriminator(
             oo, ao, eta = draw(all_rows)
             parts.append((oo, ao))
         # one forward pass over every part of the minibatch: one larger matmul per layer is cheaper than three
-        d = disc(torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)).split(b, dim=1)
-        l_disc = disc_loss(d[0], d[1], c)
+        obs, act = torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)
+        if settings.loss.from_logits:
+            logit = disc.logit(obs, act).split(b, dim=1)
+            l_disc = disc_loss_logits(logit[0], logit[1], c)
+        else:
+            d = disc(obs, act).split(b, dim=1)
+            l_disc = disc_loss(d[0], d[1], c)
         loss = l_disc
         lam = reg_lambda(step, settings.lambda_warm_steps) if settings.loss.regularise else 0.0
         if settings.loss.regularise:
@@ -123,7 +182,10 @@ def train_discriminator(
             loss = loss + lam * l_reg
             sums["L_reg"] += l_reg.detach()
         if settings.loss.grad_penalty > 0:
-            gp = _gradient_penalty(disc, torch.cat([oe, os_], 1), torch.cat([ae, as_], 1))
+            if settings.loss.penalty == "one_centred":
+                gp = _interpolated_penalty(disc, (oe, ae), (os_, as_), generator)
+            else:
+                gp = _gradient_penalty(disc, torch.cat([oe, os_], 1), torch.cat([ae, as_], 1))
             loss = loss + settings.loss.grad_penalty * gp
             sums["grad_penalty"] += gp.detach()
         sums["L_disc"] += l_disc.detach()
@@ -177,6 +239,7 @@ def fit_discriminator(
     desc: str,
 ) -> FittedDiscriminator:
     """Train method's discriminator, one model per seed (seeded apart from its policy), on D_O's train rows."""
+    cfg = loss.setup.apply(cfg)
     eta = density.eta.astype(np.float32)
     c = None
     if cfg.supp_weight == "density_ratio":
@@ -218,7 +281,7 @@ def fit_discriminator(
     log = train_discriminator(
         disc,
         expert=rows(train & expert),
-        supp=rows(train & supp, c),
+        supp=rows(train & supp if loss.negatives == "supp" else train, c),
         all_rows=rows(train, eta),
         held_out=held_out,
         settings=settings,
@@ -226,19 +289,21 @@ def fit_discriminator(
         desc=desc,
     )
     d = discriminator_output(disc, data.obs, data.action)
-    return FittedDiscriminator(disc, log, d, weight_report(d, data.is_expert, train, held))
+    report = weight_report(d, data.is_expert, train, held, floor=round(1.01 * cfg.clip, 12))
+    return FittedDiscriminator(disc, log, d, report)
 
 
 def weight_report(
-    d: np.ndarray, is_expert: np.ndarray, train: np.ndarray, held: np.ndarray
+    d: np.ndarray, is_expert: np.ndarray, train: np.ndarray, held: np.ndarray, floor: float = 0.0101
 ) -> dict[str, float]:
-    """Where the weight mass sits (SPEC pitfall: concentration) and whether d memorised D_E."""
+    """Where the weight mass sits (SPEC pitfall: concentration) and whether d memorised D_E; `floor`: d at
+    most this is at the clip."""
     w = bc_weights(d[:, train])
     ess = w.sum(1) ** 2 / (w**2).sum(1)  # Kish effective sample size per model
     return {
         "effective_per_batch_64": float((64 * ess / w.shape[1]).mean()),
         "weight_mass_on_expert": float((w[:, is_expert[train]].sum(1) / w.sum(1)).mean()),
-        "fraction_at_floor": float((d[:, train] <= 0.0101).mean()),
+        "fraction_at_floor": float((d[:, train] <= floor).mean()),
         "d_expert_in_sample": float(d[:, train & is_expert].mean()),
         "d_expert_held_out": float(d[:, held & is_expert].mean()),
         "d_supp_in_sample": float(d[:, train & ~is_expert].mean()),

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from rail.errors import RailError
 
@@ -37,6 +38,31 @@ def disc_loss(
     if c_supp is not None:
         neg = c_supp * neg
     return -torch.log(d_expert).mean(-1) + neg.mean(-1)
+
+
+def disc_loss_logits(
+    logit_expert: torch.Tensor, logit_neg: torch.Tensor, c_neg: torch.Tensor | None = None
+) -> torch.Tensor:
+    """L_disc of unclipped d = sigmoid(logit), per model: E_pos[−log σ(l)] + E_neg[−c · log(1 − σ(l))], i.e.
+    binary cross-entropy on logits (tfgan's minimax_discriminator_loss, as ISWBC trains it)."""
+    neg = -F.logsigmoid(-logit_neg)
+    if c_neg is not None:
+        neg = c_neg * neg
+    return -F.logsigmoid(logit_expert).mean(-1) + neg.mean(-1)
+
+
+ISWBC_EPS2 = 1e-3  # ISWBC's smoothing of log(1/d − 1) (mujoco/iswbc.py:11)
+FLOAT32_EPS = float(np.finfo(np.float32).eps)  # added to ISWBC's penalty gradient (mujoco/iswbc.py:10, 86)
+
+
+def iswbc_cost(logit: torch.Tensor) -> torch.Tensor:
+    """ISWBC's cost log(1/(σ(l) + ε₂) − 1 + ε₂) ≈ −l, bounded where σ saturates (mujoco/iswbc.py:85)."""
+    return torch.log(1 / (torch.sigmoid(logit) + ISWBC_EPS2) - 1 + ISWBC_EPS2)
+
+
+def one_centred_penalty(grad: torch.Tensor) -> torch.Tensor:
+    """E[(‖g + ε‖ − 1)²] over the rows of a gradient (N, B, D), per model (mujoco/iswbc.py:86-88)."""
+    return ((grad + FLOAT32_EPS).norm(dim=-1) - 1).pow(2).mean(-1)
 
 
 def reg_loss(d_all: torch.Tensor, eta_all: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,8 @@ A method module defines
 - `fit(train, cfg, *, seeds, weighting, options, desc) -> Fitted`: the stack of policies, one per seed;
 - if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg, options) -> DiscLoss`;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
-  reaches `fit` as `options`, and only this method's grid cells have it in their key.
+  reaches `fit` and `discriminator_loss` as `options`, and only this method's grid cells (offline and
+  discriminator) have it in their key; a `weighting` field there stands in for `policy.weighting`.
 `NAME-WEIGHTING` (e.g. `rail-filter`) is method NAME with another weighting of its discriminator's w.
 Adding a method = adding a module here: no stage and no config change.
 """
@@ -102,6 +103,6 @@ def fit(name: str, train: TrainingSet, cfg: Any, *, seeds: list[int], options: A
     """Train method `name` (cfg: the `policy` group; options: its own settings) on `train`, seeds stacked."""
     _, weighting = split_method(name)
     module = method_module(name)
-    return module.fit(
-        train, cfg, seeds=seeds, weighting=weighting or cfg.weighting, options=options, desc=desc
-    )
+    # a NAME-WEIGHTING row's weighting, else the method's own (its Settings), else the policy group's
+    weighting = weighting or getattr(options, "weighting", None) or cfg.weighting
+    return module.fit(train, cfg, seeds=seeds, weighting=weighting, options=options, desc=desc)
