@@ -39,6 +39,7 @@ online:
   policy_steps: 2
   pool_size: 64
 kappa_sweep: {thresholds: [0.0, 1.0], sigma: 0.1, seed: 1, episodes: 1}
+methods: {}
 """
 
 
