@@ -28,6 +28,7 @@ SCALAR_COLUMNS = {
     "terminated": pl.Boolean,
     "truncated": pl.Boolean,
 }
+COLUMNS = ("episode", "step", "obs", "action", "reward", "terminated", "truncated", "next_obs")  # file order
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,7 @@ def write_dataset(folder: Path, data: Transitions, info: DatasetInfo) -> None:
             pl.Series(name, getattr(data, name), dtype=pl.Array(pl.Float32, getattr(data, name).shape[1]))
             for name in ARRAY_COLUMNS
         ]
-    ).select(["episode", "step", "obs", "action", "reward", "terminated", "truncated", "next_obs"])
+    ).select(list(COLUMNS))
     with atomic_path(parquet_path) as tmp:
         frame.write_parquet(tmp)
     with atomic_path(json_path) as tmp:
@@ -227,11 +228,13 @@ def read_dataset(folder: str | Path, tier: str) -> tuple[Transitions, DatasetInf
         ) from None
     dims = {"obs": info.obs_dim, "action": info.action_dim, "next_obs": info.obs_dim}
     for name, dtype in SCALAR_COLUMNS.items():
+        _check_present(frame, name, parquet_path)
         if frame.schema.get(name) != dtype:
             raise RailError(
                 f"{parquet_path}: column '{name}' should be {dtype}, found {frame.schema.get(name)}"
             )
     for name, dim in dims.items():
+        _check_present(frame, name, parquet_path)
         if frame.schema.get(name) != pl.Array(pl.Float32, dim):
             raise RailError(
                 f"{parquet_path}: column '{name}' should be Array(Float32, {dim}) as {json_path.name} says, "
@@ -247,6 +250,15 @@ def read_dataset(folder: str | Path, tier: str) -> tuple[Transitions, DatasetInf
         )
     check_finite(data, str(parquet_path))
     return data, info
+
+
+def _check_present(frame: pl.DataFrame, name: str, parquet_path: Path) -> None:
+    """E.g. a file without next observations or episode-end flags, which the dynamics models need."""
+    if name not in frame.schema:
+        raise RailError(
+            f"{parquet_path}: no column '{name}' (a rail dataset has {', '.join(COLUMNS)}); "
+            "rebuild it with `rail demos`"
+        )
 
 
 def check_finite(data: Transitions, where: str) -> None:

@@ -17,7 +17,8 @@ from rail.errors import RailError
 
 @dataclass(frozen=True)
 class OfflineData:
-    """Rows of every tier, expert first. `tier` indexes `tiers`; `episode` is unique across tiers."""
+    """Rows of every tier, expert first. `tier` indexes `tiers`; `episode` is unique across tiers; the rows of
+    an episode are contiguous and in step order, its last row carries `terminated` or `truncated`."""
 
     obs: np.ndarray  # (M, obs_dim) float32
     action: np.ndarray  # (M, act_dim) float32
@@ -25,6 +26,11 @@ class OfflineData:
     episode: np.ndarray  # (M,) int64
     tiers: list[str]
     fingerprint: str  # sha256 of the Parquet files read, to detect stale downstream models
+    next_obs: np.ndarray  # (M, obs_dim) float32: the observation after each row's action
+    terminated: np.ndarray  # (M,) bool: the env reached a terminal state at this row
+    truncated: np.ndarray  # (M,) bool: the episode was cut after this row (time limit or end of data)
+    env_id: str
+    folder: str  # where it was read from, for messages
 
     @property
     def is_expert(self) -> np.ndarray:
@@ -67,7 +73,12 @@ def load_offline(folder: Path, env_id: str) -> OfflineData:
         tier=np.concatenate([p[1] for p in parts]),
         episode=np.concatenate([p[2] for p in parts]),
         tiers=tiers,
-        fingerprint=digest.hexdigest(),
+        fingerprint=digest.hexdigest(),  # the Parquet bytes: reading more columns leaves it as it was
+        next_obs=np.concatenate([p[0].next_obs for p in parts]),
+        terminated=np.concatenate([p[0].terminated for p in parts]),
+        truncated=np.concatenate([p[0].truncated for p in parts]),
+        env_id=env_id,
+        folder=str(folder),
     )
 
 

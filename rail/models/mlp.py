@@ -41,6 +41,29 @@ class StackedMLP(nn.Module):
                 x = torch.relu(x)
         return x
 
+    def jacobian(self, x: torch.Tensor, outputs: slice = slice(None)) -> torch.Tensor:
+        """∂ out[..., outputs] / ∂x at x (N, B, in) -> (N, B, k, in), k the outputs kept.
+
+        The chain of weights and ReLU masks (ReLU' = 1 where the pre-activation is > 0, as autograd has it),
+        walked from the outputs so that its width is k: exact, differentiable in the weights, and cheaper than
+        k vmapped backward passes.
+        """
+        masks, h = [], x
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if i < last:
+                h = torch.baddbmm(b, h, w)
+                masks.append((h > 0).to(h.dtype))
+                h = torch.relu(h)
+        n, rows = x.shape[0], x.shape[1]
+        g = self.weights[-1][:, :, outputs].transpose(1, 2)  # (N, k, last hidden)
+        g = g[:, None].expand(n, rows, *g.shape[1:])
+        for w, mask in zip(reversed(self.weights[:-1]), reversed(masks), strict=True):
+            g = g * mask[:, :, None]
+            k, width = g.shape[2], g.shape[3]
+            g = torch.bmm(g.reshape(n, rows * k, width), w.transpose(1, 2)).reshape(n, rows, k, -1)
+        return g
+
     def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(W (N, in, out), b (N, 1, out)) per layer, float32, for fast inference without torch."""
         return [

@@ -48,6 +48,7 @@ class Fitted:
     log: list[dict[str, float]]
     rows: int  # training rows
     weighting: str | None  # how w entered BC, None for unweighted BC
+    extra: dict[str, Any] = field(default_factory=dict)  # what else the method measured (e.g. its dynamics)
 
 
 def method_names() -> list[str]:

@@ -38,8 +38,39 @@ def clone(
 ) -> Fitted:
     """BC on the rows in `mask`; `weights` (seeds, rows in mask) enter as `weighting` says, or None."""
     rows = np.flatnonzero(mask)
+    return clone_rows(
+        train,
+        train.data.obs[rows],
+        train.data.action[rows],
+        weights,
+        cfg,
+        seeds=seeds,
+        desc=desc,
+        weighting=weighting,
+    )
+
+
+def clone_rows(
+    train: TrainingSet,
+    obs: np.ndarray,
+    action: np.ndarray,
+    weights: np.ndarray | None,
+    cfg: PolicyConfig,
+    *,
+    seeds: list[int],
+    desc: str,
+    weighting: str = "sample",
+) -> Fitted:
+    """BC on the given (obs, action) rows (e.g. with made-up ones), states z-scored by train's density."""
     policy = new_policy(train, cfg, seeds)
-    settings = BCSettings(
+    log = train_bc(
+        policy, obs, action, weights=weights, settings=bc_settings(cfg, weighting), seed=seeds[0], desc=desc
+    )
+    return Fitted(policy, log, len(obs), None)
+
+
+def bc_settings(cfg: PolicyConfig, weighting: str = "sample") -> BCSettings:
+    return BCSettings(
         steps=cfg.steps,
         batch_size=cfg.batch_size,
         lr=cfg.lr,
@@ -47,16 +78,6 @@ def clone(
         log_every=cfg.log_every,
         precision=cfg.precision,
     )
-    log = train_bc(
-        policy,
-        train.data.obs[rows],
-        train.data.action[rows],
-        weights=weights,
-        settings=settings,
-        seed=seeds[0],
-        desc=desc,
-    )
-    return Fitted(policy, log, len(rows), None)
 
 
 def weighted_clone(
