@@ -41,7 +41,7 @@ REGULARISER = {
 }
 
 # Which of our methods the paper's columns correspond to.
-OURS_TO_PAPER = {"bc-expert": "BC", "rail": "RAIL"}
+OURS_TO_PAPER = {"bc-expert": "BC", "stable-bc": "Stable BC", "ccil": "CCIL", "rail": "RAIL"}
 
 # Tables "supplementary demo type" (RAIL, D4RL score, mean (± as printed)): σ -> set -> env -> score.
 COVERAGE = {

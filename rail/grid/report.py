@@ -36,7 +36,6 @@ from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
 
 FAR_FROM_PAPER = 15.0  # points; such cells get a line under their table
-PAPER_ONLY = ("Stable BC", "CCIL")  # the paper's columns that have no method here yet
 
 Scores = dict[int, float]  # seed -> score
 
@@ -123,7 +122,7 @@ def _interval_json(ci: stats.Interval | None) -> dict[str, float] | None:
 def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
     paper, n = grid.paper, len(grid.paper.seeds)
     methods, ref = paper.methods, paper.reference
-    paper_cols = [OURS_TO_PAPER[m] for m in methods if m in OURS_TO_PAPER] + list(PAPER_ONLY)
+    paper_cols = list(dict.fromkeys(c for by_env in OFFLINE.values() for c in by_env))  # all its columns
     header = ["env", "σ", *methods, *(f"{c} (paper)" for c in paper_cols)]
     rows, delta_rows, far = [], [], []
     by_env: dict[str, dict[str, dict[float, Scores]]] = {}
