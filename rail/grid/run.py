@@ -56,7 +56,7 @@ class Task:
 
     @property
     def label(self) -> str:
-        return self.cell.label.split(" ", 1)[1] if self.cell else self.env_id
+        return self.cell.label.split(" ", 1)[1] if self.cell else f"{self.env_id} {self.data.name}".strip()
 
 
 @dataclass

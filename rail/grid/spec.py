@@ -143,6 +143,7 @@ class DataSpec:
     env_id: str
     demos: Any  # DemosConfig
     density: Any  # DensityConfig
+    name: str = ""  # how labels tell it from the env's main data set (not in the key)
 
     def config(self) -> dict[str, Any]:
         return {
@@ -183,7 +184,8 @@ class Cell:
     @property
     def label(self) -> str:
         seeds = f"seeds {self.seeds[0]}-{self.seeds[-1]}" if self.seeds else ""
-        return " ".join(x for x in (self.kind, self.data.env_id, self.method, self.variant, seeds) if x)
+        parts = (self.kind, self.data.env_id, self.data.name, self.method, self.variant, seeds)
+        return " ".join(x for x in parts if x)
 
 
 def config_key(config: dict[str, Any]) -> str:
@@ -199,8 +201,8 @@ def seed_blocks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
     return [tuple(seeds[i : i + size]) for i in range(0, len(seeds), size)]
 
 
-def data_spec(params: Params, env_id: str, **demos_changes: Any) -> DataSpec:
-    return DataSpec(env_id, dataclasses.replace(params.demos, **demos_changes), params.density)
+def data_spec(params: Params, env_id: str, name: str = "", **demos_changes: Any) -> DataSpec:
+    return DataSpec(env_id, dataclasses.replace(params.demos, **demos_changes), params.density, name)
 
 
 def offline_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell:
@@ -243,11 +245,10 @@ def tsne_cell(paper: PaperConfig, data: DataSpec) -> Cell:
     return Cell("tsne", data, "", (), {"tsne": dataclasses.asdict(paper.tsne)})
 
 
-def coverage_data(params: Params, env_id: str, tiers: list[str]) -> DataSpec:
+def coverage_data(params: Params, env_id: str, tiers: list[str], name: str = "") -> DataSpec:
     sizes = params.demos.supplementary_transitions
-    return data_spec(
-        params, env_id, supplementary_transitions={t: sizes.get(t, 0) if t in tiers else 0 for t in sizes}
-    )
+    only = {t: sizes.get(t, 0) if t in tiers else 0 for t in sizes}
+    return data_spec(params, env_id, f"D_S={name}" if name else "", supplementary_transitions=only)
 
 
 def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
@@ -271,13 +272,13 @@ def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
         ]
     for env_id in paper.envs:
         cells.append(tsne_cell(paper, data_spec(params, env_id)))
-        for tiers in paper.coverage.sets.values():
-            data = coverage_data(params, env_id, tiers)
+        for name, tiers in paper.coverage.sets.items():
+            data = coverage_data(params, env_id, tiers, name)
             cells += [offline_cell(params, data, paper.coverage.method, b) for b in blocks]
     sizes = paper.discriminator_sizes
     for env_id in paper.envs:
         for episodes in sizes.expert_episodes:
-            data = data_spec(params, env_id, expert_episodes=episodes)
+            data = data_spec(params, env_id, f"D_E={episodes}ep", expert_episodes=episodes)
             cells += [discriminator_cell(params, data, m, tuple(sizes.seeds)) for m in sizes.methods]
     unique: dict[str, Cell] = {}  # cells that resolve alike are one (the full coverage set = the main grid)
     for cell in cells:
