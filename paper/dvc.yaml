@@ -28,3 +28,7 @@ stages:
     metrics:
       - metrics/paper/offline.json:
           cache: false
+      - metrics/paper/coverage.json:
+          cache: false
+      - metrics/paper/online.json:
+          cache: false

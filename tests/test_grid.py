@@ -28,7 +28,7 @@ def tiny_params(agents_dir: Path | str = "../shared/agents") -> Params:
         density=DensityConfig(components=[2], helper_steps=20, max_fit_states=1000),
         discriminator=DiscriminatorConfig(steps=30, lambda_warm_steps=10, log_every=10),
         policy=PolicyConfig(steps=30, log_every=10, hidden=[32, 32]),
-        evaluate=EvaluateConfig(episodes=1, sigmas=[0.0, 0.1]),
+        evaluate=EvaluateConfig(episodes=1, sigmas=[0.0, 0.05, 0.2]),  # the coverage tables are at 0.05, 0.2
         online=dataclasses.replace(Params().online, methods=[], episodes=2),
     )
 
@@ -109,11 +109,16 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     assert "## Headline: offline table, `raw` noise" in text and "## Coverage" in text
     assert (reports / "paper" / "tsne.png").stat().st_size > 10_000
     metrics = json.loads((tmp_path / "metrics" / "offline.json").read_text())
-    cell = metrics["raw"]["Hopper-v5"]["rail"]["sigma=0.1"]
+    cell = metrics["raw"]["Hopper-v5"]["rail"]["sigma=0.2"]
     assert (
         len(cell["per_seed"]) == 4 and cell["score"]["low"] <= cell["score"]["mean"] <= cell["score"]["high"]
     )
     assert "delta_to_bc-expert" in cell
+    online = json.loads((tmp_path / "metrics" / "online.json").read_text())["Hopper-v5"]
+    assert set(online) == {"rail", "frozen"} and len(online["rail"]["sigma=0.1"]["per_seed"]) == 4
+    assert online["frozen"]["sigma=0.1"]["updates_per_run"] == 0  # frozen never updates
+    coverage = json.loads((tmp_path / "metrics" / "coverage.json").read_text())
+    assert len(coverage["raw"]["Hopper-v5"]["ME"]["sigma=0.05"]["per_seed"]) == 4
 
 
 @pytest.mark.agents

@@ -273,7 +273,7 @@ def regulariser_section(grid: Grid) -> str:
     )
 
 
-def coverage_section(grid: Grid) -> str:
+def coverage_section(grid: Grid, metrics: dict[str, Any]) -> str:
     paper, n = grid.paper, len(grid.paper.seeds)
     parts = []
     for space in grid.params.evaluate.noise_spaces:
@@ -284,6 +284,10 @@ def coverage_section(grid: Grid) -> str:
                 for env_id in paper.envs:
                     data = coverage_data(grid.params, env_id, tiers)
                     scores = grid.scores(data, paper.coverage.method).get(space, {}).get(sigma)
+                    if scores:
+                        metrics.setdefault(space, {}).setdefault(env_id, {}).setdefault(name, {})[
+                            f"sigma={sigma}"
+                        ] = {"score": _interval_json(stats.mean_ci(_values(scores))), "per_seed": scores}
                     row.append(f"{_cell_text(scores, n, False)} ({reported.get(name, {}).get(env_id, '—')})")
                 rows.append(row)
             parts.append(
@@ -341,7 +345,7 @@ def discriminator_figure(grid: Grid, path: Path) -> int:
     return panels
 
 
-def online_section(grid: Grid, figure: Path) -> str:
+def online_section(grid: Grid, figure: Path, metrics: dict[str, Any]) -> str:
     """Per env and σ: each method's mean score over its episodes, the paired difference to `frozen`, update
     counts, the shifted fraction; the learning-stability table; RAIL vs RAIL-UTM."""
     cfg, n = grid.paper.online, len(grid.paper.seeds)
@@ -361,6 +365,17 @@ def online_section(grid: Grid, figure: Path) -> str:
                 )
                 diff = _paired(score[m], score.get("frozen", {})) if m != "frozen" else None
                 eps = [e for r in runs[m].values() for e in r]
+                metrics.setdefault(env_id, {}).setdefault(m, {})[f"sigma={sigma}"] = {
+                    "score": _interval_json(stats.mean_ci(_values(score[m]))),
+                    "per_seed": score[m],
+                    "delta_to_frozen": _interval_json(diff),
+                    "updates_per_run": float(
+                        np.mean([sum(e["updates"] for e in r) for r in runs[m].values()])
+                    ),
+                    "shifted_fraction": float(
+                        np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps])
+                    ),
+                }
                 rows.append(
                     [
                         env_id,
@@ -379,6 +394,9 @@ def online_section(grid: Grid, figure: Path) -> str:
                         for s, r in runs[m].items()
                     }
                     stability.setdefault(m, {})[env_id] = l1
+                    metrics[env_id][m][f"sigma={sigma}"]["stability_l1"] = _interval_json(
+                        stats.mean_ci(_values(l1))
+                    )
             if runs.get("rail") and runs.get("rail-noutm"):
                 utm.append(_utm_row(env_id, sigma, runs, score, costs))
     if not rows:
@@ -502,7 +520,8 @@ def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metric
         title = "Headline: offline table" if i == 0 else "Second offline table"
         parts.append(f"## {title}, `{space}` noise\n\n" + offline_section(grid, space, metrics[space]))
     parts.append("## Regulariser: ISWBC vs RAIL\n\n" + regulariser_section(grid))
-    parts.append("## Coverage of the supplementary data\n\n" + coverage_section(grid))
+    coverage: dict[str, Any] = {}
+    parts.append("## Coverage of the supplementary data\n\n" + coverage_section(grid, coverage))
     figures = reports / "paper"
     n_tsne = tsne_figure(grid, figures / "tsne.png")
     n_disc = discriminator_figure(grid, figures / "discriminator.png")
@@ -511,12 +530,14 @@ def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metric
         + ("![t-SNE](paper/tsne.png)\n\n" if n_tsne else "t-SNE: no cell computed yet.\n\n")
         + ("![discriminator](paper/discriminator.png)\n" if n_disc else "Discriminator sizes: none yet.\n")
     )
+    online: dict[str, Any] = {}
     parts.append(
         f"## Online phase (`{params.online.noise_space}` noise)\n\n"
-        + online_section(grid, figures / "online.png")
+        + online_section(grid, figures / "online.png", online)
     )
     with atomic_path(reports / "paper.md") as tmp:
         tmp.write_text("\n".join(parts))
-    with atomic_path(metrics_dir / "offline.json") as tmp:
-        tmp.write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
+    for name, content in (("offline", metrics), ("coverage", coverage), ("online", online)):
+        with atomic_path(metrics_dir / f"{name}.json") as tmp:
+            tmp.write_text(json.dumps(content, indent=1, sort_keys=True) + "\n")
     return f"{reports / 'paper.md'}, {n_tsne} t-SNE panel(s), {n_disc} discriminator curve(s)"
