@@ -447,15 +447,20 @@ def _check(ok: bool, key: str, message: str) -> None:
         raise _FieldError(key, message)
 
 
+def read_yaml(path: Path, hint: str) -> Any:
+    """A YAML file's content; a missing or malformed file is a RailError naming it (`hint`: how to fix)."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise RailError(f"{path}: file not found ({hint})") from None
+    except yaml.YAMLError as exc:
+        raise RailError(f"{path}: not valid YAML: {exc}") from None
+
+
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate `params.yaml`."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise RailError(f"{path}: file not found (run from the repository root, or pass --params)") from None
-    except yaml.YAMLError as exc:
-        raise RailError(f"{path}: not valid YAML: {exc}") from None
+    data = read_yaml(path, "run from the repository root, or pass --params")
     if data is None:
         raise RailError(
             f"{path}: empty; it must hold every group the stages read (see the repository's params.yaml)"

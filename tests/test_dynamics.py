@@ -418,13 +418,17 @@ def test_ccil_and_stable_bc_cells_through_the_grid(agents_dir: Path, tmp_path: P
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
         online=dataclasses.replace(PaperConfig().online, methods=[]),
     )
-    run_grid(paper, params, LocalExecutor(), log=lambda _: None)
+    lines: list[str] = []
+    run_grid(paper, params, LocalExecutor(), log=lines.append)
+    # one dynamics model for both methods (the same settings, data and seeds), its report kept
+    assert sum("] dynamics Hopper-v5" in line for line in lines) == 1
     store = ResultStore(Path(paper.results))
+    assert len(list((store.root / "dynamics").rglob("*.json"))) == 1
     cells = {c.method: c for c in paper_cells(paper, params) if c.kind == "offline"}
     assert set(cells) == {"bc-expert", "ccil", "stable-bc"}
     for method, cell in cells.items():
         assert store.has(cell), method
         evaluation = store.load(cell)["evaluation"]
         scores = [x for space in evaluation.values() for sigma in space.values() for x in sigma["scores"]]
-        assert len(scores) == 2 * 2 * 2 and np.isfinite(scores).all(), method  # 2 spaces × 2 σ × 2 seeds
+        assert len(scores) == 2 * 3 * 2 and np.isfinite(scores).all(), method  # 2 spaces × 3 σ × 2 seeds
     assert "method" in cells["ccil"].settings and "method" not in cells["bc-expert"].settings

@@ -165,7 +165,8 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                         far.append(f"{env_id} σ={sigma:g} {m} {ci.mean:.1f} vs {reported[col][i]:.1f}")
     text = (
         f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
-        f"seed-paired difference's CI above 0. Paper: mean of 10 runs.\n\n" + markdown_table(header, rows)
+        f"seed-paired difference's CI above 0 (only in a row where every method has a result). Paper: mean of "
+        f"10 runs.\n\n" + markdown_table(header, rows)
     )
     if far:
         text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper: " + "; ".join(far) + ".\n"

@@ -24,6 +24,7 @@ from rail.grid.spec import (
     DataSpec,
     PaperConfig,
     discriminator_cell,
+    dynamics_cell,
     offline_cell,
     paper_cells,
 )
@@ -36,7 +37,8 @@ class Task:
     name: str  # prepare | discriminate | offline | online | tsne: the function of rail.grid.tasks it runs
     data: DataSpec
     cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
-    deps: tuple[str, ...] = ()  # keys of the tasks whose values it takes, in its function's order
+    deps: tuple[str | None, ...] = ()  # keys of the tasks whose values it takes, in its function's order
+    # (None: an input this task goes without, passed as None)
 
     @property
     def key(self) -> str:
@@ -88,8 +90,14 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
             start = _offline_start(cell, params)
             need(Task("offline", cell.data, start, (data, disc.key)))  # type: ignore[union-attr]
             need(Task("online", cell.data, cell, (data, disc.key, start.key)))  # type: ignore[union-attr]
+        elif cell.kind == "offline":
+            dynamics = dynamics_cell(params, cell.data, cell.method, cell.seeds)
+            if dynamics is not None:
+                need(Task("dynamics", cell.data, dynamics, (data,)))
+            upstream = (disc.key if disc else None, dynamics.key if dynamics else None)
+            need(Task("offline", cell.data, cell, (data, *upstream)))
         elif cell.kind != "discriminator":
-            need(Task(cell.kind, cell.data, cell, (data,) if disc is None else (data, disc.key)))
+            need(Task(cell.kind, cell.data, cell, (data,)))
     return result
 
 
@@ -131,14 +139,14 @@ def run_grid(
     while queue or running:
         # start, in plan order, every task whose inputs are ready, while there are free slots
         for task in list(queue):
-            if any(d in failed for d in task.deps):
+            if any(d in failed for d in task.deps if d):
                 queue.remove(task)
-                failed[task.key] = failed[next(d for d in task.deps if d in failed)]
+                failed[task.key] = failed[next(d for d in task.deps if d in failed)]  # type: ignore[index]
                 failures.append(f"{task.name} {task.label}: needs a task that failed")
-            elif len(running) < executor.slots and all(d in done for d in task.deps):
+            elif len(running) < executor.slots and all(d in done for d in task.deps if d):
                 queue.remove(task)
                 payload = (task.cell,) if task.cell is not None else (task.data, paper.cache)
-                args = (*payload, *(done[d] for d in task.deps))
+                args = (*payload, *(done[d] if d else None for d in task.deps))
                 fn = getattr(tasks, task.name)
                 future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
                 running[id(future)] = (future, task)

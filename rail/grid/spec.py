@@ -14,12 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from rail.config import ENV_IDS, SUPPLEMENTARY_TIERS, Params, _check, _FieldError, from_dict
+from rail.config import ENV_IDS, SUPPLEMENTARY_TIERS, Params, _check, _FieldError, from_dict, read_yaml
 from rail.errors import RailError
 
-CellKind = Literal["offline", "discriminator", "tsne", "online"]
+CellKind = Literal["offline", "discriminator", "dynamics", "tsne", "online"]
 
 
 @dataclass(frozen=True)
@@ -124,12 +122,7 @@ class PaperConfig:
 
 def load_paper(path: str | Path = "paper.yaml") -> PaperConfig:
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise RailError(f"{path}: file not found (run from the repository root)") from None
-    except yaml.YAMLError as exc:
-        raise RailError(f"{path}: not valid YAML: {exc}") from None
+    data = read_yaml(path, "run from the repository root, or pass --paper")
     try:
         return from_dict(PaperConfig, data or {}, source=str(path))
     except _FieldError as exc:
@@ -223,6 +216,17 @@ def discriminator_cell(params: Params, data: DataSpec, method: str, seeds: tuple
     if (options := method_settings(method, params.methods)) is not None:
         settings["method"] = dataclasses.asdict(options)  # its discriminator_loss reads them
     return Cell("discriminator", data, method, seeds, settings)
+
+
+def dynamics_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell | None:
+    """The dynamics model `method` learns from on this data set and seeds (shared by every method with the
+    same dynamics settings: the key has no method), or None."""
+    from rail.methods.offline import method_settings, needs_dynamics
+
+    settings = needs_dynamics(method, method_settings(method, params.methods), data.env_id)
+    if settings is None:
+        return None
+    return Cell("dynamics", data, "", seeds, {"dynamics": dataclasses.asdict(settings)})
 
 
 OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator

@@ -134,13 +134,26 @@ def discriminate(cell: Any, prepared: Timed) -> Output:
     return Output(stored, fitted)
 
 
-def offline(cell: Any, prepared: Timed, discriminator: Timed | None = None) -> Output:
+def dynamics(cell: Any, prepared: Timed) -> Output:
+    """A dynamics model per seed of the block (CCIL's), for every method that learns from it."""
+    from rail import config
+    from rail.models.dynamics import DynamicsSettings, fit_dynamics
+
+    settings = config.from_dict(DynamicsSettings, cell.settings["dynamics"], source=f"cell {cell.label}")
+    model = fit_dynamics(prepared.value.carry, settings, seeds=list(cell.seeds), desc=cell.label)
+    return Output(model.report, model)
+
+
+def offline(
+    cell: Any, prepared: Timed, discriminator: Timed | None = None, dynamics: Timed | None = None
+) -> Output:
     """Train a method's seed block and evaluate it under the protocol; the policies go on (online cells)."""
     base = prepared.value.carry
     d = {}
     if discriminator is not None:
         d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
-    train = TrainingSet(base.data, base.density, d)
+    model = dynamics.value.carry if dynamics is not None else None
+    train = TrainingSet(base.data, base.density, d, model)
     policy_cfg = _group("policy", cell)
     fitted = fit(
         cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label

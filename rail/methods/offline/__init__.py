@@ -4,6 +4,8 @@ A method module defines
 - `DISCRIMINATOR`: the name of the method whose discriminator gives its BC weights, or None;
 - `fit(train, cfg, *, seeds, weighting, options, desc) -> Fitted`: the stack of policies, one per seed;
 - if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg, options) -> DiscLoss`;
+- if it learns from a dynamics model, `dynamics_settings(options, env_id, where) -> DynamicsSettings`: the
+  grid trains that model once per data set, seeds and settings, and hands it over in `TrainingSet.dynamics`;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
   reaches `fit` and `discriminator_loss` as `options`, and only this method's grid cells (offline and
   discriminator) have it in their key; a `weighting` field there stands in for `policy.weighting`.
@@ -36,6 +38,9 @@ class TrainingSet:
     data: OfflineData
     density: DensityModel
     d: dict[str, np.ndarray] = field(default_factory=dict)  # discriminator name -> (seeds, M) d
+    dynamics: Any = (
+        None  # a learned dynamics model (seeds stacked) the caller shares, else a method fits its own
+    )
 
     @property
     def train(self) -> np.ndarray:
@@ -81,6 +86,12 @@ def needs_discriminator(name: str) -> str | None:
 
 def trains_discriminator(name: str) -> bool:
     return hasattr(method_module(name), "discriminator_loss")
+
+
+def needs_dynamics(name: str, options: Any, env_id: str) -> Any:
+    """The DynamicsSettings of the model method `name` learns from on `env_id`, or None."""
+    module = method_module(name)
+    return module.dynamics_settings(options, env_id, name) if hasattr(module, "dynamics_settings") else None
 
 
 def settings_class(name: str) -> type | None:

@@ -147,6 +147,10 @@ def training_rows(
     return rows_obs, rows_action, weights
 
 
+def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
+    return dynamics_for(options.dynamics, env_id, where)
+
+
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
@@ -154,7 +158,9 @@ def fit(
     if env_id not in options.labels:
         raise RailError(f"{desc}: methods.ccil field 'labels' has no entry for {env_id}")
     label_settings = options.labels[env_id]
-    model = fit_dynamics(train, dynamics_for(options.dynamics, env_id, desc), seeds=seeds, desc=desc)
+    model = train.dynamics  # the grid's shared model, else this method's own
+    if model is None:
+        model = fit_dynamics(train, dynamics_settings(options, env_id, desc), seeds=seeds, desc=desc)
     data = train.data
     rows = np.flatnonzero(train.train & data.is_expert)
     check_transitions(data, rows, desc)  # noisy_action labels start from s_{t+1}

@@ -127,11 +127,17 @@ def train_stable_bc(
     return log
 
 
+def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
+    return dynamics_for(options.dynamics, env_id, where)
+
+
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
     env_id, data = train.data.env_id, train.data
-    dynamics = fit_dynamics(train, dynamics_for(options.dynamics, env_id, desc), seeds=seeds, desc=desc)
+    dynamics = train.dynamics  # the grid's shared model, else this method's own
+    if dynamics is None:
+        dynamics = fit_dynamics(train, dynamics_settings(options, env_id, desc), seeds=seeds, desc=desc)
     dynamics.check_dims(data.obs.shape[1], data.action.shape[1], seeds, desc)
     rows = np.flatnonzero(train.train & data.is_expert)
     policy = new_policy(train, cfg, seeds)
