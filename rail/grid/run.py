@@ -179,7 +179,13 @@ def run_grid(
 
 # Wall time per task when none was measured yet: from the budget and this machine's rates (README).
 GUESS_UPDATES_PER_S = {"policy": 430.0, "discriminator": 500.0}
-GUESS_SECONDS = {"prepare": 300.0, "tsne": 30.0, "evaluate_per_seed": 6.0, "online_per_seed": 30.0}
+GUESS_SECONDS = {
+    "prepare": 300.0,
+    "tsne": 30.0,
+    "evaluate_per_seed": 6.0,
+    "online_per_seed": 30.0,
+    "dynamics_per_seed": 120.0,
+}
 
 
 def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) -> tuple[float, bool]:
@@ -196,8 +202,8 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
         return per_seed * task.seeds, False
     if task.name == "discriminate":
         return params.discriminator.steps / GUESS_UPDATES_PER_S["discriminator"] * task.seeds, False
-    if task.name == "online":
-        return GUESS_SECONDS["online_per_seed"] * task.seeds, False
+    if task.name in ("online", "dynamics"):
+        return GUESS_SECONDS[f"{task.name}_per_seed"] * task.seeds, False
     return GUESS_SECONDS[task.name], False
 
 
