@@ -92,7 +92,12 @@ def tiny_set(n_expert: int = 60, n_supp: int = 120, nan_action: bool = False) ->
     if nan_action:
         action[:n_expert] = np.nan
     tier = np.r_[np.zeros(n_expert), np.ones(n_supp)].astype(np.int8)
-    data = OfflineData(obs, action, tier, np.arange(m) // 20, ["expert", "random"], "synthetic")
+    episode = np.arange(m) // 20
+    ends = np.r_[episode[1:] != episode[:-1], True]
+    no_end = np.zeros(m, bool)
+    data = OfflineData(
+        obs, action, tier, episode, ["expert", "random"], "synthetic", obs, no_end, ends, "synthetic", "tiny"
+    )
     holdout = np.zeros(m, bool)
     holdout[-20:] = True
     density = SimpleNamespace(holdout=holdout, obs_mean=obs.mean(0), obs_std=obs.std(0))

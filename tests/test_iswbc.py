@@ -120,7 +120,21 @@ def _synthetic() -> tuple[OfflineData, Any]:
     obs = np.concatenate([rng.normal(1.0, 1.0, (ne, 3)), rng.normal(0.0, 1.0, (ns, 3))]).astype(np.float32)
     act = np.concatenate([rng.normal(0.5, 0.1, (ne, 2)), rng.uniform(-1, 1, (ns, 2))]).astype(np.float32)
     tier = np.array([0] * ne + [1] * ns, np.int8)
-    data = OfflineData(obs, act, tier, np.arange(ne + ns) // 6, ["expert", "random"], "synthetic")
+    episode = np.arange(ne + ns) // 6
+    ends = np.r_[episode[1:] != episode[:-1], True]
+    data = OfflineData(
+        obs,
+        act,
+        tier,
+        episode,
+        ["expert", "random"],
+        "synthetic",
+        obs,
+        np.zeros_like(ends),
+        ends,
+        "x",
+        "tiny",
+    )
     eta = rng.uniform(0.05, 0.95, ne + ns)
     density = types.SimpleNamespace(
         eta=eta,
