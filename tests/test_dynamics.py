@@ -432,3 +432,5 @@ def test_ccil_and_stable_bc_cells_through_the_grid(agents_dir: Path, tmp_path: P
         scores = [x for space in evaluation.values() for sigma in space.values() for x in sigma["scores"]]
         assert len(scores) == 2 * 3 * 2 and np.isfinite(scores).all(), method  # 2 spaces × 3 σ × 2 seeds
     assert "method" in cells["ccil"].settings and "method" not in cells["bc-expert"].settings
+    labels = store.load(cells["ccil"])["extra"]["labels"]  # what CCIL made of its labels is kept
+    assert len(labels["kept"]) == 2 and labels["made"] >= max(labels["kept"])

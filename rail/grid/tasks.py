@@ -161,7 +161,19 @@ def offline(
     results = evaluate_protocol(
         fitted.policy, cell.data.env_id, _group("evaluate", cell), base.density.obs_std, desc=cell.label
     )
-    return Output({"rows": fitted.rows, "final_nll": fitted.log[-1]["loss"], "evaluation": results}, fitted)
+    stored = {
+        "rows": fitted.rows,
+        "final_nll": fitted.log[-1]["loss"],
+        "final": fitted.log[-1],  # the method's last log row (e.g. DWBC's d on each side)
+        "extra": _plain(fitted.extra),  # what else it measured (CCIL's labels, its dynamics model's errors)
+        "evaluation": results,
+    }
+    return Output(stored, fitted)
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays as JSON's numbers and lists."""
+    return json.loads(json.dumps(value, default=lambda x: x.tolist() if hasattr(x, "tolist") else str(x)))
 
 
 def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> Output:
