@@ -80,23 +80,28 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
             seen.add(task.key)
             result.tasks.append(task)
 
+    def need_offline(cell: Cell) -> None:
+        """An offline cell's task and what it needs: its discriminator and dynamics model, if any."""
+        disc = _discriminator_of(cell, params)
+        dynamics = dynamics_cell(params, cell.data, cell.method, cell.seeds)
+        for upstream, name in ((disc, "discriminate"), (dynamics, "dynamics")):
+            if upstream is not None:
+                need(Task(name, cell.data, upstream, (cell.data.key,)))
+        keys = (disc.key if disc else None, dynamics.key if dynamics else None)
+        need(Task("offline", cell.data, cell, (cell.data.key, *keys)))
+
     for cell in result.missing:
         data = cell.data.key
         need(Task("prepare", cell.data))
-        disc = _discriminator_of(cell, params)
-        if disc is not None:
-            need(Task("discriminate", cell.data, disc, (data,)))
-        if cell.kind == "online":  # its policies: the offline RAIL cell again, even where it is stored
-            start = _offline_start(cell, params)
-            need(Task("offline", cell.data, start, (data, disc.key)))  # type: ignore[union-attr]
+        if cell.kind == "offline":
+            need_offline(cell)
+        elif cell.kind == "online":  # its policies: the offline RAIL cell again, even where it is stored
+            start, disc = _offline_start(cell, params), _discriminator_of(cell, params)
+            need_offline(start)
             need(Task("online", cell.data, cell, (data, disc.key, start.key)))  # type: ignore[union-attr]
-        elif cell.kind == "offline":
-            dynamics = dynamics_cell(params, cell.data, cell.method, cell.seeds)
-            if dynamics is not None:
-                need(Task("dynamics", cell.data, dynamics, (data,)))
-            upstream = (disc.key if disc else None, dynamics.key if dynamics else None)
-            need(Task("offline", cell.data, cell, (data, *upstream)))
-        elif cell.kind != "discriminator":
+        elif cell.kind == "discriminator":
+            need(Task("discriminate", cell.data, cell, (data,)))
+        else:
             need(Task(cell.kind, cell.data, cell, (data,)))
     return result
 
