@@ -289,7 +289,10 @@ def coverage_section(grid: Grid, metrics: dict[str, Any]) -> str:
                         metrics.setdefault(space, {}).setdefault(env_id, {}).setdefault(name, {})[
                             f"sigma={sigma}"
                         ] = {"score": _interval_json(stats.mean_ci(_values(scores))), "per_seed": scores}
-                    row.append(f"{_cell_text(scores, n, False)} ({reported.get(name, {}).get(env_id, '—')})")
+                    theirs = reported.get(name, {}).get(env_id)
+                    row.append(
+                        f"{_cell_text(scores, n, False)} ({'—' if theirs is None else f'{theirs:.1f}'})"
+                    )
                 rows.append(row)
             parts.append(
                 f"`{space}` noise, σ = {sigma:g}: {paper.coverage.method} [95% CI] (paper's RAIL in brackets)"
