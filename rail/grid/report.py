@@ -369,27 +369,31 @@ def online_section(grid: Grid, figure: Path, metrics: dict[str, Any]) -> str:
                 )
                 diff = _paired(score[m], score.get("frozen", {})) if m != "frozen" else None
                 eps = [e for r in runs[m].values() for e in r]
+                per_run = {
+                    k: float(np.mean([sum(e[k] for e in r) for r in runs[m].values()]))
+                    for k in ("updates", "gradient_steps")
+                }
+                shifted = float(
+                    np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps])
+                )
                 metrics.setdefault(env_id, {}).setdefault(m, {})[f"sigma={sigma}"] = {
                     "score": _interval_json(stats.mean_ci(_values(score[m]))),
                     "per_seed": score[m],
                     "delta_to_frozen": _interval_json(diff),
-                    "updates_per_run": float(
-                        np.mean([sum(e["updates"] for e in r) for r in runs[m].values()])
-                    ),
-                    "shifted_fraction": float(
-                        np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps])
-                    ),
+                    "updates_per_run": per_run["updates"],
+                    "shifted_fraction": shifted,
                 }
+                delta = "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else "")
                 rows.append(
                     [
                         env_id,
                         f"{sigma:g}",
                         m,
                         _cell_text(score[m], n, False),
-                        "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""),
-                        f"{np.mean([sum(e['updates'] for e in r) for r in runs[m].values()]):.1f}",
-                        f"{np.mean([sum(e['gradient_steps'] for e in r) for r in runs[m].values()]):.0f}",
-                        f"{np.average([e['shifted_fraction'] for e in eps], weights=[e['steps'] for e in eps]):.0%}",
+                        delta,
+                        f"{per_run['updates']:.1f}",
+                        f"{per_run['gradient_steps']:.0f}",
+                        f"{shifted:.0%}",
                     ]
                 )
                 if sigma == max(cfg.sigmas):
