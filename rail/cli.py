@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     paper.add_argument("--envs", help="only these envs of paper.yaml, comma-separated")
     paper.add_argument(
-        "--methods", help="only these offline rows of paper.yaml (its other cells still run), comma-separated"
+        "--methods",
+        help="only these offline rows of paper.yaml (and its reference row; its other cells still run), comma-separated",
     )
     paper.add_argument("--plan", action="store_true", help="print done / missing cells and the time left")
     paper.add_argument("--report-only", action="store_true", help="write the report from stored cells")

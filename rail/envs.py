@@ -81,7 +81,6 @@ class ObservationNoise(gym.ObservationWrapper):
             raise RailError(f"unknown noise space {space!r}; expected 'std' or 'raw'")
         self.sigma, self.space, self.scale = sigma, space, scale
         self.rng = np.random.default_rng(seed)
-        self.true_obs: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         if seed is not None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 from tqdm import tqdm
 
@@ -9,6 +11,18 @@ from rail.config import EvaluateConfig
 from rail.envs import NoiseSpace, ObservationNoise, d4rl_score, episode_seed, make_env
 from rail.models.nets import GaussianPolicy
 from rail.models.numpy_nets import NumpyPolicy
+
+
+class Estimator(Protocol):
+    """What a policy acts on instead of the noisy observation, batched over (seeds, episodes)."""
+
+    def reset(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray) -> np.ndarray: ...
+
+
+class EstimatorSpec(Protocol):
+    def start(self) -> Estimator: ...
 
 
 def evaluate_policy(
@@ -21,9 +35,11 @@ def evaluate_policy(
     episodes: int,
     seed: int,
     desc: str = "",
+    estimator: EstimatorSpec | None = None,
 ) -> np.ndarray:
     """Episode returns (N seeds, episodes). Episode e starts from the same state and sees the same noise draws
-    for every seed, method and σ (common random numbers), so differences come from the policies."""
+    for every seed, method and σ (common random numbers), so differences come from the policies. With an
+    `estimator`, the policies act on its estimate from the noisy observations and their own actions."""
     act = NumpyPolicy(policy)
     n = policy.net.n_models
     envs = [
@@ -40,20 +56,29 @@ def evaluate_policy(
             obs[k, e], _ = envs[k][e].reset(seed=episode_seed(seed, "evaluate", e))
     returns = np.zeros((n, episodes))
     alive = np.ones((n, episodes), dtype=bool)
+    filtering = estimator.start() if estimator is not None else None
+    seen = filtering.reset(obs) if filtering is not None else obs
     with tqdm(total=n * episodes, desc=desc, unit="ep", leave=False, mininterval=2.0) as bar:
         while alive.any():
-            actions = np.clip(act(obs), low, high)
+            actions = np.clip(act(seen), low, high)
             for k, e in zip(*np.nonzero(alive), strict=True):
                 obs[k, e], reward, terminated, truncated, _ = envs[k][e].step(actions[k, e])
                 returns[k, e] += reward
                 if terminated or truncated:
                     alive[k, e] = False
                     bar.update(1)
+            if filtering is not None:
+                seen = filtering.step(actions, obs, alive)
     return returns
 
 
 def evaluate_protocol(
-    policy: GaussianPolicy, env_id: str, cfg: EvaluateConfig, obs_std: np.ndarray, desc: str = ""
+    policy: GaussianPolicy,
+    env_id: str,
+    cfg: EvaluateConfig,
+    obs_std: np.ndarray,
+    desc: str = "",
+    estimator: EstimatorSpec | None = None,
 ) -> dict[str, dict[str, dict[str, list]]]:
     """Returns and D4RL scores (seeds × episodes) of every noise space × σ of the protocol:
     {space: {"sigma=σ": {"returns": ..., "scores": ...}}}."""
@@ -70,6 +95,7 @@ def evaluate_protocol(
                 episodes=cfg.episodes,
                 seed=cfg.seed,
                 desc=f"{desc} {space} σ={sigma}",
+                estimator=estimator,
             )
             results[space][f"sigma={sigma}"] = {
                 "returns": returns.round(3).tolist(),

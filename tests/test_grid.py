@@ -15,7 +15,7 @@ from rail.grid.report import write_paper_report
 from rail.grid.run import plan, plan_text, run_grid
 from rail.grid.spec import PaperConfig, load_paper, paper_cells
 from rail.grid.store import ResultStore
-from tests.conftest import tiny_demos
+from tests.conftest import REPO, tiny_demos
 
 
 def tiny_params(agents_dir: Path | str = "../shared/agents") -> Params:
@@ -206,3 +206,18 @@ def test_rail_paper_plan_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFix
     paper.write_text("seeds: [0, 0]\n")
     assert main(["paper", "--paper", str(paper), "--plan"]) == 2
     assert "paper.yaml: field 'seeds': must list distinct seeds" in capsys.readouterr().err
+
+
+def test_paper_subsets_keep_the_reference_row_and_refuse_unknown_names(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from rail.config import load_params
+    from rail.stages.paper import run_paper
+
+    monkeypatch.chdir(REPO)  # paper.yaml's paths are the checkout's
+    params = load_params(REPO / "params.yaml")
+    kw = dict(executor="local", plan_only=True, report_only=False)
+    text = run_paper(params, str(REPO / "paper.yaml"), envs=["Hopper-v5"], methods=["ccil"], **kw)
+    assert "Hopper-v5" in text and "Walker2d-v5" not in text  # only that env's cells are planned
+    with pytest.raises(RailError, match="--methods nope: not in"):
+        run_paper(params, str(REPO / "paper.yaml"), envs=None, methods=["nope"], **kw)

@@ -176,7 +176,12 @@ def offline(
         cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label
     )
     results = evaluate_protocol(
-        fitted.policy, cell.data.env_id, _group("evaluate", cell), base.density.obs_std, desc=cell.label
+        fitted.policy,
+        cell.data.env_id,
+        _group("evaluate", cell),
+        base.density.obs_std,
+        desc=cell.label,
+        estimator=fitted.estimator,
     )
     stored = {
         "rows": fitted.rows,

@@ -104,8 +104,8 @@ class DynamicsModel(nn.Module):
         for name, dim in (("s", obs_dim), ("a", act_dim), ("out", obs_dim)):
             shift = stats.get(f"{name}_shift", np.zeros(dim))
             scale = stats.get(f"{name}_scale", np.ones(dim))
-            self.register_buffer(f"{name}_shift", torch.as_tensor(np.asarray(shift, np.float32)))
-            self.register_buffer(f"{name}_scale", torch.as_tensor(np.asarray(scale, np.float32)))
+            self.register_buffer(f"{name}_shift", torch.tensor(np.asarray(shift, np.float32)))
+            self.register_buffer(f"{name}_scale", torch.tensor(np.asarray(scale, np.float32)))
         self.register_buffer("mask", (self.out_scale >= EPS).float())
         self.report: dict[str, Any] = {}  # what fit_dynamics measured
 
@@ -207,10 +207,11 @@ def check_transitions(data: OfflineData, rows: np.ndarray, where: str) -> None:
 
 
 def fit_dynamics(
-    train: TrainingSet, settings: DynamicsSettings, *, seeds: list[int], desc: str
+    train: TrainingSet, settings: DynamicsSettings, *, seeds: list[int], desc: str, anneal: bool = False
 ) -> DynamicsModel:
     """One dynamics model per seed, trained at once on the transitions `dynamics_rows` picks; model k depends
-    on seed k, the data and the settings only (not on the other seeds of the stack)."""
+    on seed k, the data and the settings only (not on the other seeds of the stack). CCIL keeps its lr
+    constant; `anneal` takes it down a cosine to 0 over the run instead (the Kalman estimator's model)."""
     data = train.data
     rows = dynamics_rows(data, train.train, settings)
     if len(rows) == 0:
@@ -225,7 +226,7 @@ def fit_dynamics(
         seeds=seeds,
         **normalisation(s, a, s_next),
     )
-    log = _Trainer(model, settings, seeds, desc).run(*(torch.as_tensor(x) for x in (s, a, s_next)))
+    log = _Trainer(model, settings, seeds, desc, anneal).run(*(torch.as_tensor(x) for x in (s, a, s_next)))
     held = dynamics_rows(data, ~train.train, settings)
     model.report = {
         "rows": len(rows),
@@ -251,8 +252,10 @@ def prediction_error(model: DynamicsModel, s: np.ndarray, a: np.ndarray, s_next:
 class _Trainer:
     """CCIL's fit_model (nn_dynamics.py:376-423) for a stack: each seed its own shuffle per epoch, Adam with L2."""
 
-    def __init__(self, model: DynamicsModel, settings: DynamicsSettings, seeds: list[int], desc: str) -> None:
-        self.model, self.settings, self.desc = model, settings, desc
+    def __init__(
+        self, model: DynamicsModel, settings: DynamicsSettings, seeds: list[int], desc: str, anneal: bool
+    ) -> None:
+        self.model, self.settings, self.desc, self.anneal = model, settings, desc, anneal
         self.generators = [torch.Generator().manual_seed(s) for s in seeds]
         self.slack = None
         params = list(model.net.parameters())
@@ -277,6 +280,8 @@ class _Trainer:
         batch = min(self.settings.batch_size, rows)  # CCIL would take no step on fewer rows than a batch
         steps = rows // batch
         y = self.model.target(s, s_next)
+        cosine = torch.optim.lr_scheduler.CosineAnnealingLR
+        schedule = cosine(self.optimiser, self.settings.epochs * steps) if self.anneal else None
         log: list[dict[str, float]] = []
         for epoch in tqdm(
             range(1, self.settings.epochs + 1), desc=f"{self.desc} dynamics", leave=False, mininterval=2.0
@@ -286,6 +291,8 @@ class _Trainer:
             for k in range(steps):
                 idx = perm[:, k * batch : (k + 1) * batch]
                 loss = self.step(s[idx], a[idx], y[idx])
+                if schedule is not None:
+                    schedule.step()
                 total += loss
             mean = total / steps
             if not torch.isfinite(mean).all():

@@ -32,8 +32,9 @@ def _saved_kwargs(arguments: dict[str, Any]) -> dict[str, Any]:
 class _ZScore(nn.Module):
     def __init__(self, mean: np.ndarray, std: np.ndarray) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
-        self.register_buffer("std", torch.as_tensor(np.asarray(std, np.float32)))
+        # torch.tensor copies: arrays from Ray's object store are read-only
+        self.register_buffer("mean", torch.tensor(np.asarray(mean, np.float32)))
+        self.register_buffer("std", torch.tensor(np.asarray(std, np.float32)))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.mean) / self.std

@@ -12,6 +12,7 @@ from rail.errors import RailError
 from rail.evaluation import evaluate_protocol
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
+from rail.models.kalman import ESTIMATOR_FILE, load_kalman
 from rail.models.nets import load_model
 from rail.paths import density_dir, evaluation_file, policy_dir
 
@@ -26,7 +27,13 @@ def run_evaluate(params: Params, env_id: str, method: str) -> str:
         raise RailError(
             f"{path}: trained on other demonstrations than the density model (stale); rerun `dvc repro`"
         )
-    results = evaluate_protocol(policy, env_id, cfg, density.obs_std, desc=method)
+    estimator = None
+    if (estimator_path := path.with_name(ESTIMATOR_FILE)).is_file():  # the policy acts on its estimates
+        obs_dim, act_dim = policy.kwargs["obs_dim"], policy.kwargs["act_dim"]
+        estimator = load_kalman(
+            estimator_path, obs_dim=obs_dim, act_dim=act_dim, seeds=policy.kwargs["seeds"]
+        )
+    results = evaluate_protocol(policy, env_id, cfg, density.obs_std, desc=method, estimator=estimator)
     out = evaluation_file(env_id, method)
     with atomic_path(out) as tmp:
         tmp.write_text(

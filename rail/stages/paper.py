@@ -11,7 +11,7 @@ from rail.errors import RailError
 from rail.grid.executor import make_executor
 from rail.grid.report import write_paper_report
 from rail.grid.run import default_workers, plan, plan_text, run_grid
-from rail.grid.spec import load_paper
+from rail.grid.spec import PaperConfig, load_paper
 from rail.grid.store import ResultStore
 
 
@@ -27,6 +27,31 @@ def run_paper(
 ) -> str:
     start = time.monotonic()
     paper = load_paper(paper_path)
+    todo = _restrict(paper, paper_path, envs, methods)
+    store = ResultStore(Path(paper.results))
+    workers = default_workers()
+    if plan_only:
+        return plan_text(plan(todo, params, store), params, store, workers)
+    computed = 0
+    if not report_only:
+        runner = make_executor(executor)  # type: ignore[arg-type]
+        try:
+            threads = workers if runner.name == "local" else 1  # Ray runs one 1-CPU task per core
+            computed = len(run_grid(todo, params, runner, threads=threads).missing)
+        finally:
+            runner.close()
+    # the report is always the whole grid's (its stored cells), whatever subset this call computed
+    written = write_paper_report(paper, params, Path("reports"), Path("metrics") / "paper")
+    return (
+        f"paper: {computed} cell(s) computed on the {executor} executor | "
+        f"{time.monotonic() - start:.0f} s -> {written}"
+    )
+
+
+def _restrict(
+    paper: PaperConfig, paper_path: str, envs: list[str] | None, methods: list[str] | None
+) -> PaperConfig:
+    """The subset of the grid that --envs / --methods ask to compute; the reference row is always kept."""
     if envs:
         unknown = sorted(set(envs) - set(paper.envs))
         if unknown:
@@ -36,21 +61,6 @@ def run_paper(
         unknown = sorted(set(methods) - set(paper.methods))
         if unknown:
             raise RailError(f"--methods {unknown[0]}: not in {paper_path} field 'methods' {paper.methods}")
-        paper = dataclasses.replace(paper, methods=[m for m in paper.methods if m in methods])
-    store = ResultStore(Path(paper.results))
-    workers = default_workers()
-    if plan_only:
-        return plan_text(plan(paper, params, store), params, store, workers)
-    computed = 0
-    if not report_only:
-        runner = make_executor(executor)  # type: ignore[arg-type]
-        try:
-            threads = workers if runner.name == "local" else 1  # Ray runs one 1-CPU task per core
-            computed = len(run_grid(paper, params, runner, threads=threads).missing)
-        finally:
-            runner.close()
-    written = write_paper_report(paper, params, Path("reports"), Path("metrics") / "paper")
-    return (
-        f"paper: {computed} cell(s) computed on the {executor} executor | "
-        f"{time.monotonic() - start:.0f} s -> {written}"
-    )
+        keep = {*methods, paper.reference}  # every difference is taken to it
+        paper = dataclasses.replace(paper, methods=[m for m in paper.methods if m in keep])
+    return paper

@@ -6,6 +6,8 @@ A method module defines
 - if it trains a discriminator for the `discriminator` stage, `discriminator_loss(cfg, options) -> DiscLoss`;
 - if it learns from a dynamics model, `dynamics_settings(options, env_id, where) -> DynamicsSettings`: the
   grid trains that model once per data set, seeds and settings, and hands it over in `TrainingSet.dynamics`;
+- if its policy acts on an estimate of the state rather than on the observation, `Fitted.estimator`: the
+  evaluation (and the policy stage's `estimator.pt`) carry it;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
   reaches `fit` and `discriminator_loss` as `options`, and only this method's grid cells (offline and
   discriminator) have it in their key; a `weighting` field there stands in for `policy.weighting`.
@@ -55,6 +57,7 @@ class Fitted:
     rows: int  # training rows
     weighting: str | None  # how w entered BC, None for unweighted BC
     extra: dict[str, Any] = field(default_factory=dict)  # what else the method measured (e.g. its dynamics)
+    estimator: Any = None  # what the policy acts on instead of the noisy observation (a KalmanSpec), or None
 
 
 def method_names() -> list[str]:

@@ -1,0 +1,85 @@
+"""The Kalman estimator's cost per step (issue 15), against the env's own step.
+
+    .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000]
+
+Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
+on them) for one episode (the online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's),
+beside `env.step` of the same env. Prints µs per step and the ratio; one thread, as the grid's workers run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+
+import numpy as np
+import torch
+
+from rail.envs import make_env
+from rail.methods.offline.bc_kalman import Settings
+from rail.models.dynamics import DynamicsModel
+from rail.models.kalman import KalmanEstimator, Structure, dynamics_process, kinematic_pairs
+
+
+def structure_for(env, n_models: int) -> Structure:
+    pos, vel = kinematic_pairs(env)
+    d = env.observation_space.shape[0]
+    learned = np.setdiff1d(np.arange(d), pos)
+    return Structure(
+        dt=float(env.unwrapped.dt),
+        pos=pos,
+        vel=vel,
+        learned=learned,
+        q_kin=np.full(len(pos), 1e-8),
+        q_kin_clipped=np.full(len(pos), 1e-4),
+        v_clip=np.full(len(pos), np.inf),
+        q_learned=np.full((n_models, len(learned)), 1e-3),
+        prior_mean=np.zeros(d),
+        prior_var=np.full(d, 1e-4),
+    )
+
+
+def per_step(fn, steps: int) -> float:
+    fn()  # warm-up
+    start = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - start) / steps * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--steps", type=int, default=2000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env = make_env(args.env)
+    env.reset(seed=0)
+    d, act = env.observation_space.shape[0], env.action_space.shape[0]
+    action = np.zeros(act)
+
+    def env_step() -> None:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+
+    env_us = per_step(env_step, args.steps)
+    print(f"{args.env} env.step: {env_us:.0f} µs")
+    hidden = Settings().dynamics.hidden
+    for n, b in ((1, 1), (10, 10)):
+        model = DynamicsModel(n_models=n, obs_dim=d, act_dim=act, hidden=hidden, seeds=list(range(n)))
+        structure = structure_for(env, n)
+        kf = KalmanEstimator(structure, dynamics_process(model, structure.learned))
+        rng = np.random.default_rng(0)
+        kf.reset(rng.normal(size=(n, b, d)))
+        obs, acts = rng.normal(size=(n, b, d)), np.zeros((n, b, act))
+        us = per_step(functools.partial(kf.step, acts, obs), max(args.steps // (n * b), 50))
+        print(
+            f"filter, {n} seed(s) × {b} episode(s): {us:.0f} µs per step, {us / (n * b):.0f} µs per episode-step "
+            f"= {us / (n * b) / env_us:.2f}× env.step"
+        )
+
+
+if __name__ == "__main__":
+    main()

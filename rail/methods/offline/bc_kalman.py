@@ -1,0 +1,52 @@
+"""bc-expert's policy acting on a Kalman estimate of the state instead of the noisy observation (issue 15).
+
+The policy is bc-expert's (the same rows, settings and seeds, so the same weights): a seed-paired difference
+to bc-expert is the estimator's effect alone. The estimator (rail/models/kalman.py) is an extended Kalman
+filter whose process model is the robot's kinematics for positions and a dynamics model learned from D_O for
+the rest; it is never told σ (it estimates it) and never sees the true state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from rail.config import PolicyConfig, _check
+from rail.methods.offline import Fitted, TrainingSet, bc_expert
+from rail.models.dynamics import DynamicsSettings, fit_dynamics
+from rail.models.kalman import fit_kalman
+
+DISCRIMINATOR = None
+
+
+def _filter_dynamics() -> DynamicsSettings:
+    # every D_O transition (the filter meets states off the demonstrations), no Lipschitz control (its
+    # Jacobian is what the filter propagates), 3×256 for ≈ 60k updates at batch 256 on Hopper
+    return DynamicsSettings(data="all", lipschitz="none", hidden=[256, 256, 256], epochs=80, batch_size=256)
+
+
+@dataclass(frozen=True)
+class Settings:
+    dynamics: DynamicsSettings = field(default_factory=_filter_dynamics)
+    min_rate: float = 0.01  # the slowest rate at which the σ estimate follows the innovations
+
+    def __post_init__(self) -> None:
+        _check(0 < self.min_rate <= 1, "min_rate", "must be in (0, 1]")
+
+
+def fit(
+    train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
+) -> Fitted:
+    fitted = bc_expert.fit(train, cfg, seeds=seeds, weighting=weighting, options=None, desc=desc)
+    # its own model, not the dynamics stage's: the lr anneals to 0 (CCIL's stays constant), which lowered the
+    # held-out velocity error by 10-20% in a probe on Hopper; the estimates are only as good as that error
+    model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=desc, anneal=True)
+    spec = fit_kalman(train.data, train.train, model, min_rate=options.min_rate)
+    s = spec.structure
+    measured = {
+        "kinematic_error": (s.q_kin**0.5).tolist(),  # per step, on clean transitions
+        "kinematic_error_clipped": (s.q_kin_clipped**0.5).tolist(),
+        "velocity_clip": s.v_clip.tolist(),
+        "model_error": (s.q_learned**0.5).tolist(),  # per seed and learned dim, held-out
+    }
+    return dataclasses.replace(fitted, estimator=spec, extra={"kalman": measured, "dynamics": model.report})

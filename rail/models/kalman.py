@@ -1,0 +1,270 @@
+"""A state estimator for noisy observations: an extended Kalman filter whose process model is the robot's
+kinematics where they are exact and a learned dynamics model elsewhere (issue 15).
+
+The state is the observation vector x. Each step, with the action a the policy took:
+- the learned dims (velocities, and any position without a velocity) move by the model: x'_m = x_m + Δ̂(x, a);
+- each kinematic position q with velocity v moves by the trapezoid rule: q' = q + dt (v + v') / 2, which
+  MuJoCo's integrator obeys to ≈ 1e-4 per step on Hopper (unless the observed velocity is clipped);
+- the observation is x' + N(0, σ² I) (the `raw` protocol). σ is never given: it is estimated from the
+  innovations of the kinematic positions, whose prediction is far sharper than the noise.
+The process noise of each dim is the model's own error on clean held-out transitions, so the filter trusts
+the model exactly as much as it has earned. Batched over (N seeds, B episodes); numpy, float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from rail.data.offline import OfflineData
+from rail.envs import make_env
+from rail.errors import RailError
+from rail.models.dynamics import EPS, DynamicsModel
+from rail.models.nets import read_model, save_model
+
+ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
+
+# (x (N, B, d), a (N, B, act)) -> Δ̂ of the learned dims (N, B, m) and its Jacobian in x (N, B, m, d)
+Process = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What the filter knows of the env and of its model's errors, all measured on clean offline data."""
+
+    dt: float
+    pos: np.ndarray  # obs index of each kinematic position
+    vel: np.ndarray  # obs index of its velocity (a learned dim)
+    learned: np.ndarray  # obs dims the process model predicts; every dim that is not in `pos`
+    q_kin: np.ndarray  # (len(pos),) variance of the trapezoid rule's error per step
+    q_kin_clipped: np.ndarray  # (len(pos),) the same where a velocity is at its clip
+    v_clip: np.ndarray  # (len(pos),) the observed velocity's clip (inf when not clipped)
+    q_learned: np.ndarray  # (N, len(learned)) variance of each model's Δ̂ error per step
+    prior_mean: np.ndarray  # (d,) the episodes' first observation: mean
+    prior_var: np.ndarray  # (d,) and variance
+
+
+class KalmanEstimator:
+    """reset(first noisy observations) -> estimates; step(actions taken, next noisy observations) -> estimates.
+    `min_rate`: the slowest rate at which the σ estimate keeps following the innovations."""
+
+    def __init__(self, structure: Structure, process: Process, *, min_rate: float = 0.01) -> None:
+        self.s, self.process, self.min_rate = structure, process, min_rate
+        d = len(structure.prior_mean)
+        self.eye = np.eye(d)
+        # ∂q'/∂x of q' = q + dt (v + v') / 2 with v' = v + Δ̂_v(x): e_q + dt e_v, plus dt/2 ∂Δ̂_v/∂x each step
+        self.kin_rows = np.zeros((len(structure.pos), d))
+        self.kin_rows[np.arange(len(structure.pos)), structure.pos] = 1.0
+        self.kin_rows[np.arange(len(structure.pos)), structure.vel] += structure.dt
+        self.vel_in_learned = np.searchsorted(structure.learned, structure.vel)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        """The first estimate: the data's start distribution fused with the first observation; σ² starts
+        from how far the observation lies from that distribution (its variance is small next to σ²)."""
+        s = self.s
+        self.s2 = np.maximum(((obs - s.prior_mean) ** 2 - s.prior_var).mean(-1), 1e-12)
+        self.t = 1
+        gain = s.prior_var / (s.prior_var + self.s2[..., None])
+        self.x = s.prior_mean + gain * (obs - s.prior_mean)
+        self.P = ((1 - gain) * s.prior_var)[..., None] * self.eye
+        return self.x.copy()
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+        """The estimates after `action` led to `obs`; rows where `alive` is False (ended episodes) are kept."""
+        s, x = self.s, self.x
+        delta, jac = self.process(x, action)
+        x_pred = x.copy()
+        x_pred[..., s.learned] += delta
+        F = np.broadcast_to(self.eye, self.P.shape).copy()
+        F[..., s.learned, :] += jac
+        v, v_next = x[..., s.vel], x_pred[..., s.vel]
+        x_pred[..., s.pos] = x[..., s.pos] + s.dt / 2 * (v + v_next)
+        F[..., s.pos, :] = self.kin_rows + s.dt / 2 * jac[..., self.vel_in_learned, :]
+        clipped = np.maximum(np.abs(v), np.abs(v_next)) >= s.v_clip - 3 * np.sqrt(self.s2)[..., None]
+        P_pred = F @ self.P @ np.swapaxes(F, -1, -2)
+        q = np.zeros(x.shape)
+        q[..., s.learned] = s.q_learned[:, None, :]
+        q[..., s.pos] = np.where(clipped, s.q_kin_clipped, s.q_kin)
+        P_pred += q[..., None] * self.eye
+        innovation = obs - x_pred
+        usable = ~clipped if alive is None else ~clipped & alive[..., None]
+        self._update_sigma(
+            innovation[..., s.pos], np.diagonal(P_pred, axis1=-2, axis2=-1)[..., s.pos], usable
+        )
+        S = P_pred + np.maximum(self.s2, 1e-12)[..., None, None] * self.eye
+        K = np.swapaxes(np.linalg.solve(S, P_pred), -1, -2)  # P S⁻¹, both symmetric
+        P = P_pred - K @ P_pred
+        x_new, P_new = x_pred + (K @ innovation[..., None])[..., 0], (P + np.swapaxes(P, -1, -2)) / 2
+        if alive is not None:
+            x_new, P_new = (
+                np.where(alive[..., None], x_new, x),
+                np.where(alive[..., None, None], P_new, self.P),
+            )
+        self.x, self.P = x_new, P_new
+        return self.x.copy()
+
+    def _update_sigma(self, innovation: np.ndarray, predicted_var: np.ndarray, usable: np.ndarray) -> None:
+        """E[ν²] = P_pred + σ² on each kinematic position: a running mean of ν² − P_pred over the usable ones
+        (not at a velocity clip), the mean of all steps so far until it moves at `min_rate`."""
+        n = usable.sum(-1)
+        sample = np.where(usable, np.maximum(innovation**2 - predicted_var, 0.0), 0.0).sum(-1) / np.maximum(
+            n, 1
+        )
+        self.t += 1
+        rate = max(1.0 / self.t, self.min_rate)
+        self.s2 = np.where(n > 0, (1 - rate) * self.s2 + rate * sample, self.s2)
+
+
+def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(obs index of each position, obs index of its velocity) of a MuJoCo env whose observation starts with
+    qpos[skip:] then qvel (possibly clipped): every slide and hinge joint, and a free joint's translation (its
+    velocity is in the world frame; its quaternion is not a position the rule applies to). Checked on the
+    env's current state, else a RailError."""
+    base = env.unwrapped
+    model, data = base.model, base.data
+    obs = base._get_obs()  # what the policy sees, checked against the simulator's own arrays
+    skips = [k for k in range(model.nq + 1) if np.allclose(obs[: model.nq - k], data.qpos[k:])]
+    n_pos = model.nq - skips[0] if skips else 0
+    velocities = obs[n_pos : n_pos + model.nv]
+    bound = np.abs(velocities).max(initial=0.0)  # a clip, if the env clips them, leaves the rest equal
+    if not skips or not np.allclose(velocities, np.clip(data.qvel, -bound, bound)):
+        raise RailError(
+            f"{env.spec.id}: its observation is not (qpos[k:], qvel, ...), the layout the Kalman estimator needs"
+        )
+    joint = mujoco.mjtJoint
+    width = {int(joint.mjJNT_FREE): 3, int(joint.mjJNT_SLIDE): 1, int(joint.mjJNT_HINGE): 1}
+    skip, pos, vel = skips[0], [], []
+    for j in range(model.njnt):
+        q, v = model.jnt_qposadr[j], model.jnt_dofadr[j]
+        for i in range(width.get(int(model.jnt_type[j]), 0)):
+            if q + i >= skip:
+                pos.append(q + i - skip)
+                vel.append(n_pos + v + i)
+    return np.array(pos, dtype=np.int64), np.array(vel, dtype=np.int64)
+
+
+def dynamics_process(model: DynamicsModel, dims: np.ndarray) -> Process:
+    """The learned dims' Δ̂ and its Jacobian in s, from a stacked DynamicsModel, in numpy: the forward pass,
+    then the chain of weights and ReLU masks walked back from the kept outputs (StackedMLP.jacobian's)."""
+    layers = [(w.astype(np.float64), b.astype(np.float64)) for w, b in model.net.numpy_layers()]
+    stats = {k: v.detach().numpy().astype(np.float64) for k, v in model.named_buffers()}
+    s_scale, a_scale = stats["s_scale"] + EPS, stats["a_scale"] + EPS
+    out_scale = ((stats["out_scale"] + EPS) * stats["mask"])[dims]
+    out_shift = (stats["out_shift"] * stats["mask"])[dims]
+    w_out, b_out = layers[-1][0][:, :, dims], layers[-1][1][:, :, dims]
+    n_obs = model.obs_dim
+
+    def process(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h = np.concatenate([(x - stats["s_shift"]) / s_scale, (a - stats["a_shift"]) / a_scale], -1)
+        masks = []
+        for w, b in layers[:-1]:
+            h = np.maximum(np.matmul(h, w) + b, 0.0)
+            masks.append(h > 0)
+        delta = (np.matmul(h, w_out) + b_out) * out_scale + out_shift
+        g = np.broadcast_to(np.swapaxes(w_out, 1, 2)[:, None], (*x.shape[:2], len(dims), w_out.shape[1]))
+        for (w, _), mask in zip(reversed(layers[:-1]), reversed(masks), strict=True):
+            g = np.matmul(g * mask[:, :, None], np.swapaxes(w, 1, 2)[:, None])
+        return delta, g[..., :n_obs] / s_scale * out_scale[:, None]
+
+    return process
+
+
+def fit_kalman(data: OfflineData, train: np.ndarray, model: DynamicsModel, *, min_rate: float) -> KalmanSpec:
+    """The estimator of `data`'s env with `model` as its process model. What it needs besides, from clean
+    transitions: the kinematic pairs and their clips, each dim's error per step (the trapezoid rule's on the
+    `train` rows, the model's on the others, which it did not learn from) and the episodes' start
+    distribution (on `train`)."""
+    env = make_env(data.env_id)
+    env.reset(seed=0)
+    if data.obs.shape[1] != env.observation_space.shape[0]:
+        raise RailError(
+            f"{data.folder}: observations of {data.obs.shape[1]} dims, {data.env_id}'s have "
+            f"{env.observation_space.shape[0]} (rebuild the data set with `rail demos`)"
+        )
+    pos, vel = kinematic_pairs(env)
+    dt = float(env.unwrapped.dt)
+    learned = np.setdiff1d(np.arange(data.obs.shape[1]), pos)
+    s, s_next = data.obs[train].astype(np.float64), data.next_obs[train].astype(np.float64)
+    residual = s_next[:, pos] - s[:, pos] - dt / 2 * (s[:, vel] + s_next[:, vel])
+    peak = np.abs(data.obs[:, vel]).max(0)
+    at_peak = (np.abs(data.obs[:, vel]) >= peak - 1e-6).sum(0)
+    # many rows exactly at the peak (Hopper's foot: 8 %): the env clips there
+    v_clip = np.where((at_peak >= 10) & (at_peak > 1e-3 * len(data)), peak, np.inf)
+    clipped = np.maximum(np.abs(s[:, vel]), np.abs(s_next[:, vel])) >= v_clip - 1e-6
+    q_kin = _masked_mean(residual**2, ~clipped)
+    structure = Structure(
+        dt=dt,
+        pos=pos,
+        vel=vel,
+        learned=learned,
+        q_kin=q_kin,
+        q_kin_clipped=np.where(clipped.any(0), _masked_mean(residual**2, clipped), q_kin),
+        v_clip=v_clip,
+        q_learned=_model_error(model, data, ~train, learned),
+        prior_mean=s[_starts(data, train)].mean(0),
+        prior_var=s[_starts(data, train)].var(0),
+    )
+    return KalmanSpec(structure, model, min_rate)
+
+
+def _starts(data: OfflineData, rows: np.ndarray) -> np.ndarray:
+    """Which of the selected rows open their episode (indices into data.obs[rows])."""
+    first = np.r_[True, data.episode[1:] != data.episode[:-1]]
+    return first[rows]
+
+
+def _model_error(model: DynamicsModel, data: OfflineData, rows: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """(N, len(dims)) mean squared error of each model's Δ̂ on the transitions in `rows`."""
+    process = dynamics_process(model, dims)
+    n, idx = model.net.n_models, np.flatnonzero(rows)
+    total = np.zeros((n, len(dims)))
+    for i in range(0, len(idx), 4096):
+        r = idx[i : i + 4096]
+        x = np.broadcast_to(data.obs[r].astype(np.float64), (n, len(r), data.obs.shape[1]))
+        a = np.broadcast_to(data.action[r].astype(np.float64), (n, len(r), data.action.shape[1]))
+        delta = process(x, a)[0]
+        total += ((data.next_obs[r][:, dims] - data.obs[r][:, dims] - delta) ** 2).sum(1)
+    return total / max(len(idx), 1)
+
+
+def _masked_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return np.where(mask, x, 0.0).sum(0) / np.maximum(mask.sum(0), 1)
+
+
+@dataclass(frozen=True)
+class KalmanSpec:
+    """A fitted estimator: what starts a filter for every episode of an evaluation."""
+
+    structure: Structure
+    dynamics: DynamicsModel  # one model per seed: seed k's policy acts on seed k's estimates
+    min_rate: float = 0.01
+
+    def start(self) -> KalmanEstimator:
+        process = dynamics_process(self.dynamics, self.structure.learned)
+        return KalmanEstimator(self.structure, process, min_rate=self.min_rate)
+
+
+def save_kalman(path: Path, spec: KalmanSpec) -> None:
+    fields = {
+        f.name: np.asarray(getattr(spec.structure, f.name)).tolist() for f in dataclasses.fields(Structure)
+    }
+    save_model(path, spec.dynamics, {"structure": fields, "min_rate": spec.min_rate})
+
+
+def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> KalmanSpec:
+    """A saved estimator, which must fit the data (dims) and the policies it serves (one model per seed)."""
+    payload = read_model(path)
+    if payload["class"] != "DynamicsModel" or "structure" not in payload["extra"]:
+        raise RailError(f"{path}: not a Kalman estimator file (rerun `dvc repro`)")
+    model = DynamicsModel(**payload["kwargs"])
+    model.check_dims(obs_dim, act_dim, seeds, str(path))
+    model.load_state_dict(payload["state"])
+    fields = payload["extra"]["structure"]
+    structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
+    return KalmanSpec(structure, model, payload["extra"]["min_rate"])

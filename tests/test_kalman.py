@@ -1,0 +1,224 @@
+"""The Kalman state estimator (issue 15): the filter on a linear system with a known answer, the MuJoCo
+layout it reads, its numpy process model against torch, its file, and the evaluation hook."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from rail.errors import RailError
+from rail.evaluation import evaluate_policy
+from rail.models.dynamics import DynamicsModel
+from rail.models.kalman import (
+    KalmanEstimator,
+    KalmanSpec,
+    Structure,
+    dynamics_process,
+    kinematic_pairs,
+    load_kalman,
+    save_kalman,
+)
+from tests.conftest import small_policy
+
+DT, OMEGA2, DAMPING = 0.05, 4.0, 0.5  # a damped spring: v' = v − (ω² q + c v) dt, q' = q + dt (v + v') / 2
+A = np.array([[-OMEGA2 * DT, -DAMPING * DT]])  # ∂Δv/∂(q, v)
+Q_POS, Q_VEL, SIGMA = 1e-6, 4e-4, 0.1
+
+
+def spring(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return x @ A.T, np.broadcast_to(A, (*x.shape[:-1], *A.shape))
+
+
+def spring_structure(n_models: int = 1) -> Structure:
+    return Structure(
+        dt=DT,
+        pos=np.array([0]),
+        vel=np.array([1]),
+        learned=np.array([1]),
+        q_kin=np.array([Q_POS]),
+        q_kin_clipped=np.array([Q_POS]),
+        v_clip=np.array([np.inf]),
+        q_learned=np.full((n_models, 1), Q_VEL),
+        prior_mean=np.zeros(2),
+        prior_var=np.array([1e-4, 1e-4]),
+    )
+
+
+def test_on_a_linear_system_the_filter_reaches_the_riccati_solution_and_its_errors_match_it() -> None:
+    """The model is the system's own, so the EKF is the Kalman filter: its covariance converges to the
+    discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found."""
+    rng = np.random.default_rng(0)
+    runs, steps = 200, 1500
+    x = rng.normal(0, 1e-2, (1, runs, 2))
+    kf = KalmanEstimator(spring_structure(), spring)
+    est = kf.reset(x + rng.normal(0, SIGMA, x.shape))
+    errors = []
+    for t in range(steps):
+        delta = spring(x, None)[0][..., 0]
+        v_next = x[..., 1] + delta
+        q_next = x[..., 0] + DT / 2 * (x[..., 1] + v_next)
+        x = np.stack([q_next, v_next], -1) + rng.normal(0, 1, x.shape) * np.sqrt([Q_POS, Q_VEL])
+        est = kf.step(np.zeros((1, runs, 1)), x + rng.normal(0, SIGMA, x.shape))
+        if t >= steps // 2:
+            errors.append(est - x)
+    F = np.array([[1 + DT / 2 * A[0, 0], DT + DT / 2 * A[0, 1]], [A[0, 0], 1 + A[0, 1]]])
+    prior = scipy.linalg.solve_discrete_are(F.T, np.eye(2), np.diag([Q_POS, Q_VEL]), SIGMA**2 * np.eye(2))
+    posterior = prior - prior @ np.linalg.solve(prior + SIGMA**2 * np.eye(2), prior)
+    assert np.sqrt(kf.s2).mean() == pytest.approx(SIGMA, rel=0.03)
+    np.testing.assert_allclose(kf.P.mean((0, 1)), posterior, rtol=0.1, atol=1e-7)
+    e = np.concatenate(errors, 1).reshape(-1, 2)
+    np.testing.assert_allclose(e.T @ e / len(e), posterior, rtol=0.1, atol=2e-6)
+    assert np.diag(posterior)[0] < 0.1 * SIGMA**2  # far sharper than one observation: the point of it
+
+
+def test_an_ended_episode_keeps_its_estimate() -> None:
+    kf = KalmanEstimator(spring_structure(), spring)
+    kf.reset(np.zeros((1, 2, 2)))
+    before = kf.x.copy()
+    after = kf.step(np.zeros((1, 2, 1)), np.ones((1, 2, 2)), alive=np.array([[True, False]]))
+    np.testing.assert_array_equal(after[0, 1], before[0, 1])
+    assert not np.allclose(after[0, 0], before[0, 0])
+
+
+@pytest.mark.parametrize(
+    ("env_id", "pos", "vel"),
+    [
+        ("Hopper-v5", [0, 1, 2, 3, 4], [6, 7, 8, 9, 10]),  # x is not observed: z, then the angles
+        ("Ant-v5", [0, *range(5, 13)], [15, *range(19, 27)]),  # z pairs with the free joint's z velocity
+        ("InvertedPendulum-v5", [0, 1], [2, 3]),  # nothing excluded
+    ],
+)
+def test_the_kinematic_pairs_are_read_from_the_simulator(env_id: str, pos: list[int], vel: list[int]) -> None:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    got_pos, got_vel = kinematic_pairs(env)
+    assert got_pos.tolist() == pos and got_vel.tolist() == vel
+
+
+def test_an_observation_of_another_layout_is_refused() -> None:
+    env = gym.make("Reacher-v5")  # cos and sin of the angles first
+    env.reset(seed=0)
+    with pytest.raises(RailError, match=r"Reacher-v5.*layout the Kalman estimator needs"):
+        kinematic_pairs(env)
+
+
+def tiny_dynamics(seeds: list[int]) -> DynamicsModel:
+    gen = np.random.default_rng(1)
+    stats = {
+        f"{k}_{p}": gen.uniform(0.5, 2, d)
+        for k, d in (("s", 4), ("a", 2), ("out", 4))
+        for p in ("shift", "scale")
+    }
+    return DynamicsModel(n_models=len(seeds), obs_dim=4, act_dim=2, hidden=[16, 8], seeds=seeds, **stats)
+
+
+def test_the_numpy_process_and_its_jacobian_equal_the_torch_models() -> None:
+    model = tiny_dynamics([0, 1])
+    dims = np.array([1, 3])
+    gen = torch.Generator().manual_seed(0)
+    s, a = torch.randn(2, 5, 4, generator=gen), torch.randn(2, 5, 2, generator=gen)
+    delta, jac = dynamics_process(model, dims)(s.double().numpy(), a.double().numpy())
+    with torch.no_grad():
+        want_delta = model.residual(s, a)[..., dims]
+        want_jac = model.jacobian(s, a)[0][..., dims, :]
+    np.testing.assert_allclose(delta, want_delta.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(jac, want_jac.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:
+    spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05)
+    path = tmp_path / "estimator.pt"
+    save_kalman(path, spec)
+    back = load_kalman(path, obs_dim=4, act_dim=2, seeds=[3, 4])
+    assert back.min_rate == 0.05 and back.structure.dt == DT
+    np.testing.assert_array_equal(back.structure.q_learned, spec.structure.q_learned)
+    assert np.isinf(back.structure.v_clip).all()
+    with pytest.raises(RailError, match="seeds"):
+        load_kalman(path, obs_dim=4, act_dim=2, seeds=[3])
+
+
+class _Echo:
+    """An estimator that hands the observation on: the evaluation must not change."""
+
+    def start(self) -> _Echo:
+        return self
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return obs.copy()
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        return obs.copy()
+
+
+def test_the_policy_acts_on_the_estimate() -> None:
+    policy = small_policy(11, 3, 8, [0, 1])
+    kw = dict(sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0)
+    plain = evaluate_policy(policy, "Hopper-v5", **kw)
+    np.testing.assert_array_equal(evaluate_policy(policy, "Hopper-v5", estimator=_Echo(), **kw), plain)
+
+
+def test_bc_kalman_is_bc_experts_policy_with_an_estimator_fitted_on_the_data() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import bc_expert, bc_kalman, method_settings
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)  # Hopper's dims: its kinematic pairs are the env's
+    train = training_set(data, holdout=data.episode == 0)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    options = method_settings("bc-kalman", {"bc-kalman": {"dynamics": dataclasses.asdict(tiny_dynamics())}})
+    fitted = bc_kalman.fit(train, cfg, seeds=[0, 1], weighting="sample", options=options, desc="bc-kalman")
+    plain = bc_expert.fit(train, cfg, seeds=[0, 1], weighting="sample", options=None, desc="bc-expert")
+    for name, value in plain.policy.state_dict().items():
+        torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
+    s = fitted.estimator.structure
+    assert s.pos.tolist() == [0, 1, 2, 3, 4] and s.learned.tolist() == [5, 6, 7, 8, 9, 10]
+    assert s.q_learned.shape == (2, 6) and np.isfinite(s.q_learned).all()
+    assert np.isinf(s.v_clip).all()  # the synthetic velocities are not clipped
+    starts = np.r_[True, data.episode[1:] != data.episode[:-1]] & (data.episode != 0)
+    np.testing.assert_allclose(s.prior_mean, data.obs[starts].mean(0), rtol=1e-6)
+    assert len(fitted.extra["kalman"]["model_error"]) == 2
+
+
+def test_data_of_other_dims_than_the_env_is_refused() -> None:
+    from rail.models.kalman import fit_kalman
+    from tests.test_dynamics import synthetic
+
+    data = synthetic(obs_dim=3, act_dim=2)
+    model = DynamicsModel(n_models=1, obs_dim=3, act_dim=2, hidden=[4], seeds=[0])
+    with pytest.raises(RailError, match="3 dims, Hopper-v5's have 11"):
+        fit_kalman(data, np.ones(len(data), bool), model, min_rate=0.01)
+
+
+@pytest.mark.agents
+def test_bc_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None:
+    from rail.grid.executor import LocalExecutor
+    from rail.grid.run import run_grid
+    from rail.grid.spec import PaperConfig, paper_cells
+    from rail.grid.store import ResultStore
+    from tests.test_dynamics import tiny_dynamics
+    from tests.test_grid import tiny_paper, tiny_params
+
+    own = {"bc-kalman": {"dynamics": dataclasses.asdict(tiny_dynamics(data="all", lipschitz="none"))}}
+    params = dataclasses.replace(tiny_params(agents_dir), methods=own)
+    paper = dataclasses.replace(
+        tiny_paper(tmp_path / "results"),
+        seeds=[0, 1],
+        methods=["bc-expert", "bc-kalman"],
+        coverage=dataclasses.replace(PaperConfig().coverage, sets={}),
+        discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
+        online=dataclasses.replace(PaperConfig().online, methods=[]),
+    )
+    run_grid(paper, params, LocalExecutor(), log=lambda line: None)
+    store = ResultStore(Path(paper.results))
+    cells = {c.method: c for c in paper_cells(paper, params) if c.kind == "offline"}
+    stored = {m: store.load(cell) for m, cell in cells.items()}
+    plain, filtered = (stored[m]["evaluation"]["raw"] for m in ("bc-expert", "bc-kalman"))
+    assert stored["bc-kalman"]["final_nll"] == stored["bc-expert"]["final_nll"]  # the same policy
+    assert plain["sigma=0.2"]["returns"] != filtered["sigma=0.2"]["returns"]  # acting on other inputs
+    assert len(stored["bc-kalman"]["extra"]["kalman"]["model_error"]) == 2
