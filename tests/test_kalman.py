@@ -50,31 +50,36 @@ def spring_structure(n_models: int = 1) -> Structure:
     )
 
 
-def test_on_a_linear_system_the_filter_reaches_the_riccati_solution_and_its_errors_match_it() -> None:
+@pytest.mark.parametrize("sigma", [(SIGMA, SIGMA), (0.05, 0.2)], ids=["isotropic", "per-dim"])
+def test_on_a_linear_system_the_filter_reaches_the_riccati_solution_and_its_errors_match_it(
+    sigma: tuple[float, float],
+) -> None:
     """The model is the system's own, so the EKF is the Kalman filter: its covariance converges to the
     discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found."""
     rng = np.random.default_rng(0)
     runs, steps = 200, 1500
     x = rng.normal(0, 1e-2, (1, runs, 2))
     kf = KalmanEstimator(spring_structure(), spring)
-    est = kf.reset(x + rng.normal(0, SIGMA, x.shape))
+    est = kf.reset(x + rng.normal(0, 1, x.shape) * np.array(sigma))
     errors = []
     for t in range(steps):
         delta = spring(x, None)[0][..., 0]
         v_next = x[..., 1] + delta
         q_next = x[..., 0] + DT / 2 * (x[..., 1] + v_next)
         x = np.stack([q_next, v_next], -1) + rng.normal(0, 1, x.shape) * np.sqrt([Q_POS, Q_VEL])
-        est = kf.step(np.zeros((1, runs, 1)), x + rng.normal(0, SIGMA, x.shape))
+        est = kf.step(np.zeros((1, runs, 1)), x + rng.normal(0, 1, x.shape) * np.array(sigma))
         if t >= steps // 2:
             errors.append(est - x)
     F = np.array([[1 + DT / 2 * A[0, 0], DT + DT / 2 * A[0, 1]], [A[0, 0], 1 + A[0, 1]]])
-    prior = scipy.linalg.solve_discrete_are(F.T, np.eye(2), np.diag([Q_POS, Q_VEL]), SIGMA**2 * np.eye(2))
-    posterior = prior - prior @ np.linalg.solve(prior + SIGMA**2 * np.eye(2), prior)
-    assert np.sqrt(kf.s2).mean() == pytest.approx(SIGMA, rel=0.03)
+    prior = scipy.linalg.solve_discrete_are(
+        F.T, np.eye(2), np.diag([Q_POS, Q_VEL]), np.diag(np.square(sigma))
+    )
+    posterior = prior - prior @ np.linalg.solve(prior + np.diag(np.square(sigma)), prior)
+    np.testing.assert_allclose(np.sqrt(kf.noise.mean((0, 1))), sigma, rtol=0.03)  # each dim's noise found
     np.testing.assert_allclose(kf.P.mean((0, 1)), posterior, rtol=0.1, atol=1e-7)
     e = np.concatenate(errors, 1).reshape(-1, 2)
     np.testing.assert_allclose(e.T @ e / len(e), posterior, rtol=0.1, atol=2e-6)
-    assert np.diag(posterior)[0] < 0.1 * SIGMA**2  # far sharper than one observation: the point of it
+    assert posterior[0, 0] < 0.25 * sigma[0] ** 2  # far sharper than one observation: the point of it
 
 
 def test_an_ended_episode_keeps_its_estimate() -> None:

@@ -5,8 +5,8 @@ The state is the observation vector x. Each step, with the action a the policy t
 - the learned dims (velocities, and any position without a velocity) move by the model: x'_m = x_m + Δ̂(x, a);
 - each kinematic position q with velocity v moves by the trapezoid rule: q' = q + dt (v + v') / 2, which
   MuJoCo's integrator obeys to ≈ 1e-4 per step on Hopper (unless the observed velocity is clipped);
-- the observation is x' + N(0, σ² I) (the `raw` protocol). σ is never given: it is estimated from the
-  innovations of the kinematic positions, whose prediction is far sharper than the noise.
+- the observation is x' + N(0, diag(r)). r is never given: each r_i is estimated from its dim's
+  innovations (Mehra's adaptive filtering), so neither σ nor the noise's shape (`raw` or `std`) is assumed.
 The process noise of each dim is the model's own error on clean held-out transitions, so the filter trusts
 the model exactly as much as it has earned. Batched over (N seeds, B episodes); numpy, float64.
 """
@@ -52,7 +52,7 @@ class Structure:
 
 class KalmanEstimator:
     """reset(first noisy observations) -> estimates; step(actions taken, next noisy observations) -> estimates.
-    `min_rate`: the slowest rate at which the σ estimate keeps following the innovations."""
+    `min_rate`: the slowest rate at which the noise estimate keeps following the innovations."""
 
     def __init__(self, structure: Structure, process: Process, *, min_rate: float = 0.01) -> None:
         self.s, self.process, self.min_rate = structure, process, min_rate
@@ -65,12 +65,14 @@ class KalmanEstimator:
         self.vel_in_learned = np.searchsorted(structure.learned, structure.vel)
 
     def reset(self, obs: np.ndarray) -> np.ndarray:
-        """The first estimate: the data's start distribution fused with the first observation; σ² starts
-        from how far the observation lies from that distribution (its variance is small next to σ²)."""
+        """The first estimate: the data's start distribution fused with the first observation. The noise
+        variance of every dim starts from how far the observation lies from that distribution, pooled over
+        dims (the distribution's own spread is small next to the noise)."""
         s = self.s
-        self.s2 = np.maximum(((obs - s.prior_mean) ** 2 - s.prior_var).mean(-1), 1e-12)
+        pooled = np.maximum(((obs - s.prior_mean) ** 2 - s.prior_var).mean(-1), 1e-12)
+        self.noise = np.repeat(pooled[..., None], obs.shape[-1], -1)
         self.t = 1
-        gain = s.prior_var / (s.prior_var + self.s2[..., None])
+        gain = s.prior_var / (s.prior_var + self.noise)
         self.x = s.prior_mean + gain * (obs - s.prior_mean)
         self.P = ((1 - gain) * s.prior_var)[..., None] * self.eye
         return self.x.copy()
@@ -86,18 +88,19 @@ class KalmanEstimator:
         v, v_next = x[..., s.vel], x_pred[..., s.vel]
         x_pred[..., s.pos] = x[..., s.pos] + s.dt / 2 * (v + v_next)
         F[..., s.pos, :] = self.kin_rows + s.dt / 2 * jac[..., self.vel_in_learned, :]
-        clipped = np.maximum(np.abs(v), np.abs(v_next)) >= s.v_clip - 3 * np.sqrt(self.s2)[..., None]
+        clipped = np.maximum(np.abs(v), np.abs(v_next)) >= s.v_clip - 3 * np.sqrt(self.noise[..., s.vel])
         P_pred = F @ self.P @ np.swapaxes(F, -1, -2)
         q = np.zeros(x.shape)
         q[..., s.learned] = s.q_learned[:, None, :]
         q[..., s.pos] = np.where(clipped, s.q_kin_clipped, s.q_kin)
         P_pred += q[..., None] * self.eye
         innovation = obs - x_pred
-        usable = ~clipped if alive is None else ~clipped & alive[..., None]
-        self._update_sigma(
-            innovation[..., s.pos], np.diagonal(P_pred, axis1=-2, axis2=-1)[..., s.pos], usable
-        )
-        S = P_pred + np.maximum(self.s2, 1e-12)[..., None, None] * self.eye
+        usable = np.ones(x.shape, dtype=bool)
+        usable[..., s.pos] = ~clipped
+        if alive is not None:
+            usable &= alive[..., None]
+        self._update_noise(innovation, np.diagonal(P_pred, axis1=-2, axis2=-1), usable)
+        S = P_pred + np.maximum(self.noise, 1e-12)[..., None] * self.eye
         K = np.swapaxes(np.linalg.solve(S, P_pred), -1, -2)  # P S⁻¹, both symmetric
         P = P_pred - K @ P_pred
         x_new, P_new = x_pred + (K @ innovation[..., None])[..., 0], (P + np.swapaxes(P, -1, -2)) / 2
@@ -109,16 +112,14 @@ class KalmanEstimator:
         self.x, self.P = x_new, P_new
         return self.x.copy()
 
-    def _update_sigma(self, innovation: np.ndarray, predicted_var: np.ndarray, usable: np.ndarray) -> None:
-        """E[ν²] = P_pred + σ² on each kinematic position: a running mean of ν² − P_pred over the usable ones
-        (not at a velocity clip), the mean of all steps so far until it moves at `min_rate`."""
-        n = usable.sum(-1)
-        sample = np.where(usable, np.maximum(innovation**2 - predicted_var, 0.0), 0.0).sum(-1) / np.maximum(
-            n, 1
-        )
+    def _update_noise(self, innovation: np.ndarray, predicted_var: np.ndarray, usable: np.ndarray) -> None:
+        """E[ν_i²] = P_pred,ii + r_i for every dim i: r_i is a running mean of ν_i² − P_pred,ii over the usable
+        steps (not at a velocity clip, episode not ended), the mean of all steps so far until it moves at
+        `min_rate`. No shape of the noise is assumed: `raw` (isotropic) and `std` (∝ D_O's spread) alike."""
         self.t += 1
         rate = max(1.0 / self.t, self.min_rate)
-        self.s2 = np.where(n > 0, (1 - rate) * self.s2 + rate * sample, self.s2)
+        sample = np.maximum(innovation**2 - predicted_var, 0.0)
+        self.noise = np.where(usable, (1 - rate) * self.noise + rate * sample, self.noise)
 
 
 def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
