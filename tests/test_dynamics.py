@@ -281,6 +281,12 @@ def test_fit_dynamics_learns_each_seed_alone_and_every_lipschitz_control_runs() 
     alone = fit_dynamics(train, settings, seeds=[3], desc="test")  # seed 3's model does not see seed 1's
     for w_pair, w_alone in zip(model.net.weights, alone.net.weights, strict=True):
         torch.testing.assert_close(w_pair[1:], w_alone, atol=1e-5, rtol=1e-4)
+    annealed = fit_dynamics(train, settings, seeds=[1, 3], desc="test", anneal=True)  # the Kalman model's lr
+    annealed_alone = fit_dynamics(train, settings, seeds=[3], desc="test", anneal=True)
+    torch.testing.assert_close(
+        annealed.net.weights[0][1:], annealed_alone.net.weights[0], atol=1e-5, rtol=1e-4
+    )
+    assert not torch.allclose(annealed.net.weights[0], model.net.weights[0], atol=1e-3)  # another schedule
     everything = fit_dynamics(
         train, dataclasses.replace(settings, data="all", epochs=1), seeds=[0], desc="test"
     )
