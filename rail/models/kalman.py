@@ -75,6 +75,8 @@ class KalmanEstimator:
         gain = s.prior_var / (s.prior_var + self.noise)
         self.x = s.prior_mean + gain * (obs - s.prior_mean)
         self.P = ((1 - gain) * s.prior_var)[..., None] * self.eye
+        self.q = np.zeros(obs.shape)  # the process noise; the kinematic part changes at velocity clips
+        self.q[..., s.learned] = s.q_learned[:, None, :]
         return self.x.copy()
 
     def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
@@ -90,10 +92,8 @@ class KalmanEstimator:
         F[..., s.pos, :] = self.kin_rows + s.dt / 2 * jac[..., self.vel_in_learned, :]
         clipped = np.maximum(np.abs(v), np.abs(v_next)) >= s.v_clip - 3 * np.sqrt(self.noise[..., s.vel])
         P_pred = F @ self.P @ np.swapaxes(F, -1, -2)
-        q = np.zeros(x.shape)
-        q[..., s.learned] = s.q_learned[:, None, :]
-        q[..., s.pos] = np.where(clipped, s.q_kin_clipped, s.q_kin)
-        P_pred += q[..., None] * self.eye
+        self.q[..., s.pos] = np.where(clipped, s.q_kin_clipped, s.q_kin)
+        P_pred += self.q[..., None] * self.eye
         innovation = obs - x_pred
         usable = np.ones(x.shape, dtype=bool)
         usable[..., s.pos] = ~clipped
@@ -199,6 +199,7 @@ def fit_kalman(data: OfflineData, train: np.ndarray, model: DynamicsModel, *, mi
     v_clip = np.where((at_peak >= 10) & (at_peak > 1e-3 * len(data)), peak, np.inf)
     clipped = np.maximum(np.abs(s[:, vel]), np.abs(s_next[:, vel])) >= v_clip - 1e-6
     q_kin = _masked_mean(residual**2, ~clipped)
+    first = s[_starts(data, train)]  # each training episode's first observation
     structure = Structure(
         dt=dt,
         pos=pos,
@@ -208,8 +209,8 @@ def fit_kalman(data: OfflineData, train: np.ndarray, model: DynamicsModel, *, mi
         q_kin_clipped=np.where(clipped.any(0), _masked_mean(residual**2, clipped), q_kin),
         v_clip=v_clip,
         q_learned=_model_error(model, data, ~train, learned),
-        prior_mean=s[_starts(data, train)].mean(0),
-        prior_var=s[_starts(data, train)].var(0),
+        prior_mean=first.mean(0),
+        prior_var=first.var(0),
     )
     return KalmanSpec(structure, model, min_rate)
 
