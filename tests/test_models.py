@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -18,6 +21,19 @@ def test_a_seed_gives_the_same_model_in_any_stack() -> None:
     stacked = StackedMLP(3, [4, 16, 2], seeds=[1, 7, 9])
     torch.testing.assert_close(alone(x)[0], stacked(x.expand(3, -1, -1))[1])
     assert not torch.allclose(stacked(x.expand(3, -1, -1))[0], stacked(x.expand(3, -1, -1))[1])
+
+
+@pytest.mark.parametrize("module", ["rail.grid.tasks", "rail.stages.policy", "rail.stages.online"])
+def test_training_processes_flush_subnormal_floats(module: str) -> None:
+    """Subnormals (the weights of dead units under weight decay) slow x86 arithmetic ~7x; every entry point of
+    training must import the setting."""
+    probe = "import torch; print((torch.tensor(1e-20) * 1e-19).item() == 0.0)"  # 1e-39: subnormal
+    run = subprocess.run(
+        [sys.executable, "-c", f"import {module}; {probe}"], capture_output=True, text=True, check=True
+    )
+    assert run.stdout.strip() == "True", run.stderr
+    plain = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert plain.stdout.strip() == "False"  # the probe can fail: torch alone keeps subnormals
 
 
 def test_numpy_forward_matches_torch() -> None:
