@@ -190,6 +190,28 @@ def test_bc_kalman_is_bc_experts_policy_with_an_estimator_fitted_on_the_data() -
     assert len(fitted.extra["kalman"]["model_error"]) == 2
 
 
+def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import ccil, ccil_kalman, method_settings
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)
+    train = training_set(data, holdout=data.episode == 0)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    tiny = dataclasses.asdict(tiny_dynamics())
+    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
+    options = method_settings("ccil-kalman", {"ccil-kalman": own})
+    fitted = ccil_kalman.fit(
+        train, cfg, seeds=[0, 1], weighting="sample", options=options, desc="ccil-kalman"
+    )
+    plain = ccil.fit(train, cfg, seeds=[0, 1], weighting="sample", options=options.ccil, desc="ccil")
+    for name, value in plain.policy.state_dict().items():
+        torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
+    assert fitted.extra["labels"] == plain.extra["labels"]  # CCIL's own measurements kept
+    assert fitted.estimator.structure.q_learned.shape == (2, 6)
+    assert len(fitted.extra["kalman"]["model_error"]) == 2
+
+
 def test_data_of_other_dims_than_the_env_is_refused() -> None:
     from rail.models.kalman import fit_kalman
     from tests.test_dynamics import synthetic

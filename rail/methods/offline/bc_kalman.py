@@ -38,9 +38,16 @@ def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
     fitted = bc_expert.fit(train, cfg, seeds=seeds, weighting=weighting, options=None, desc=desc)
+    return with_estimator(fitted, train, options, seeds=seeds, desc=desc)
+
+
+def with_estimator(
+    fitted: Fitted, train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
+) -> Fitted:
+    """`fitted` acting on a Kalman estimate: its process model trained on `train`, what it measured kept."""
     # its own model, not the dynamics stage's: the lr anneals to 0 (CCIL's stays constant), which lowered the
     # held-out velocity error by 10-20% in a probe on Hopper; the estimates are only as good as that error
-    model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=desc, anneal=True)
+    model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=f"{desc} filter", anneal=True)
     spec = fit_kalman(train.data, train.train, model, min_rate=options.min_rate)
     s = spec.structure
     measured = {
@@ -49,4 +56,5 @@ def fit(
         "velocity_clip": s.v_clip.tolist(),
         "model_error": (s.q_learned**0.5).tolist(),  # per seed and learned dim, held-out
     }
-    return dataclasses.replace(fitted, estimator=spec, extra={"kalman": measured, "dynamics": model.report})
+    extra = {**fitted.extra, "kalman": measured, "filter_dynamics": model.report}
+    return dataclasses.replace(fitted, estimator=spec, extra=extra)
