@@ -536,17 +536,22 @@ def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path:
     sigmas = sorted({s for _, s in curves})
     fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)), layout="constrained")
     axes = fig.subplots(len(envs), len(sigmas), squeeze=False)
+    colours = {m: f"C{k}" for k, m in enumerate(dict.fromkeys(m for ms in curves.values() for m in ms))}
     for (env_id, sigma), methods in curves.items():
         ax = axes[envs.index(env_id)][sigmas.index(sigma)]
         for m, scores in methods.items():  # (seeds, episodes)
             x = np.arange(1, scores.shape[1] + 1)
             ci = [stats.mean_ci(scores[:, t]) for t in range(scores.shape[1])]
-            ax.plot(x, [c.mean for c in ci], label=f"{m} ({scores.shape[0]} seeds)")
-            ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], alpha=0.15)
-        ax.set(title=f"{env_id}, σ = {sigma:g}", xlabel="episode", ylabel="D4RL score")
+            ax.plot(x, [c.mean for c in ci], color=colours[m], label=m)
+            ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], color=colours[m], alpha=0.15)
+        seeds = sorted({scores.shape[0] for scores in methods.values()})
+        title = f"{env_id}, σ = {sigma:g} ({'/'.join(map(str, seeds))} seeds)"
+        ax.set(title=title, xlabel="episode", ylabel="D4RL score")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+    # one legend for every panel, below them: inside a panel it hides the curves
+    handles = {h.get_label(): h for ax in axes.flat for h in ax.get_lines()}
+    fig.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=min(len(handles), 6))
     save_figure(fig, path)
 
 
