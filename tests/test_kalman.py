@@ -223,7 +223,7 @@ def test_data_of_other_dims_than_the_env_is_refused() -> None:
 
 
 @pytest.mark.agents
-def test_bc_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None:
+def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None:
     from rail.grid.executor import LocalExecutor
     from rail.grid.run import run_grid
     from rail.grid.spec import PaperConfig, paper_cells
@@ -231,12 +231,14 @@ def test_bc_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> N
     from tests.test_dynamics import tiny_dynamics
     from tests.test_grid import tiny_paper, tiny_params
 
-    own = {"bc-kalman": {"dynamics": dataclasses.asdict(tiny_dynamics(data="all", lipschitz="none"))}}
+    tiny = dataclasses.asdict(tiny_dynamics(data="all", lipschitz="none"))
+    own = {"bc-kalman": {"dynamics": tiny}, "ccil-kalman": {"ccil": {"dynamics": {"Hopper-v5": tiny}}}}
+    own["ccil-kalman"]["kalman"] = {"dynamics": tiny}
     params = dataclasses.replace(tiny_params(agents_dir), methods=own)
     paper = dataclasses.replace(
         tiny_paper(tmp_path / "results"),
         seeds=[0, 1],
-        methods=["bc-expert", "bc-kalman"],
+        methods=["bc-expert", "bc-kalman", "ccil-kalman"],
         coverage=dataclasses.replace(PaperConfig().coverage, sets={}),
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
         online=dataclasses.replace(PaperConfig().online, methods=[]),
@@ -249,3 +251,5 @@ def test_bc_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> N
     assert stored["bc-kalman"]["final_nll"] == stored["bc-expert"]["final_nll"]  # the same policy
     assert plain["sigma=0.2"]["returns"] != filtered["sigma=0.2"]["returns"]  # acting on other inputs
     assert len(stored["bc-kalman"]["extra"]["kalman"]["model_error"]) == 2
+    ccil_kalman = stored["ccil-kalman"]["extra"]  # CCIL's labels from the grid's shared dynamics cell, its filter
+    assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
