@@ -251,5 +251,7 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     assert stored["bc-kalman"]["final_nll"] == stored["bc-expert"]["final_nll"]  # the same policy
     assert plain["sigma=0.2"]["returns"] != filtered["sigma=0.2"]["returns"]  # acting on other inputs
     assert len(stored["bc-kalman"]["extra"]["kalman"]["model_error"]) == 2
-    ccil_kalman = stored["ccil-kalman"]["extra"]  # CCIL's labels from the grid's shared dynamics cell, its filter
+    ccil_kalman = stored["ccil-kalman"][
+        "extra"
+    ]  # CCIL's labels from the grid's shared dynamics cell, its filter
     assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
