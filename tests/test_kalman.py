@@ -35,31 +35,37 @@ def spring(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x @ A.T, np.broadcast_to(A, (*x.shape[:-1], *A.shape))
 
 
-def spring_structure(n_models: int = 1) -> Structure:
+def spring_structure(n_models: int = 1, measured: float = 1.0) -> Structure:
+    """The spring's structure, its process noise measured `measured` times the true one."""
     return Structure(
         dt=DT,
         pos=np.array([0]),
         vel=np.array([1]),
         learned=np.array([1]),
-        q_kin=np.array([Q_POS]),
-        q_kin_clipped=np.array([Q_POS]),
+        q_kin=np.array([Q_POS * measured]),
+        q_kin_clipped=np.array([Q_POS * measured]),
         v_clip=np.array([np.inf]),
-        q_learned=np.full((n_models, 1), Q_VEL),
+        q_learned=np.full((n_models, 1), Q_VEL * measured),
         prior_mean=np.zeros(2),
         prior_var=np.array([1e-4, 1e-4]),
     )
 
 
-@pytest.mark.parametrize("sigma", [(SIGMA, SIGMA), (0.05, 0.2)], ids=["isotropic", "per-dim"])
+@pytest.mark.parametrize(
+    ("sigma", "q_scale"),
+    [((SIGMA, SIGMA), 1.0), ((0.05, 0.2), 1.0), ((SIGMA, SIGMA), 4.0)],
+    ids=["isotropic", "per-dim", "process-noise-scaled"],
+)
 def test_on_a_linear_system_the_filter_reaches_the_riccati_solution_and_its_errors_match_it(
-    sigma: tuple[float, float],
+    sigma: tuple[float, float], q_scale: float
 ) -> None:
     """The model is the system's own, so the EKF is the Kalman filter: its covariance converges to the
-    discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found."""
+    discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found. With
+    the process noise measured 1/q_scale of the truth, q_scale restores it."""
     rng = np.random.default_rng(0)
     runs, steps = 200, 1500
     x = rng.normal(0, 1e-2, (1, runs, 2))
-    kf = KalmanEstimator(spring_structure(), spring)
+    kf = KalmanEstimator(spring_structure(measured=1 / q_scale), spring, q_scale=q_scale)
     est = kf.reset(x + rng.normal(0, 1, x.shape) * np.array(sigma))
     errors = []
     for t in range(steps):
@@ -137,11 +143,11 @@ def test_the_numpy_process_and_its_jacobian_equal_the_torch_models() -> None:
 
 
 def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:
-    spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05)
+    spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05, q_scale=3.0)
     path = tmp_path / "estimator.pt"
     save_kalman(path, spec)
     back = load_kalman(path, obs_dim=4, act_dim=2, seeds=[3, 4])
-    assert back.min_rate == 0.05 and back.structure.dt == DT
+    assert back.min_rate == 0.05 and back.q_scale == 3.0 and back.structure.dt == DT
     np.testing.assert_array_equal(back.structure.q_learned, spec.structure.q_learned)
     assert np.isinf(back.structure.v_clip).all()
     with pytest.raises(RailError, match="seeds"):

@@ -52,10 +52,13 @@ class Structure:
 
 class KalmanEstimator:
     """reset(first noisy observations) -> estimates; step(actions taken, next noisy observations) -> estimates.
-    `min_rate`: the slowest rate at which the noise estimate keeps following the innovations."""
+    `min_rate`: the slowest rate at which the noise estimate keeps following the innovations; `q_scale`: the
+    factor on every measured process-noise variance."""
 
-    def __init__(self, structure: Structure, process: Process, *, min_rate: float = 0.01) -> None:
-        self.s, self.process, self.min_rate = structure, process, min_rate
+    def __init__(
+        self, structure: Structure, process: Process, *, min_rate: float = 0.01, q_scale: float = 1.0
+    ) -> None:
+        self.s, self.process, self.min_rate, self.q_scale = structure, process, min_rate, q_scale
         d = len(structure.prior_mean)
         self.eye = np.eye(d)
         # ∂q'/∂x of q' = q + dt (v + v') / 2 with v' = v + Δ̂_v(x): e_q + dt e_v, plus dt/2 ∂Δ̂_v/∂x each step
@@ -76,7 +79,7 @@ class KalmanEstimator:
         self.x = s.prior_mean + gain * (obs - s.prior_mean)
         self.P = ((1 - gain) * s.prior_var)[..., None] * self.eye
         self.q = np.zeros(obs.shape)  # the process noise; the kinematic part changes at velocity clips
-        self.q[..., s.learned] = s.q_learned[:, None, :]
+        self.q[..., s.learned] = self.q_scale * s.q_learned[:, None, :]
         return self.x.copy()
 
     def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
@@ -92,7 +95,7 @@ class KalmanEstimator:
         F[..., s.pos, :] = self.kin_rows + s.dt / 2 * jac[..., self.vel_in_learned, :]
         clipped = np.maximum(np.abs(v), np.abs(v_next)) >= s.v_clip - 3 * np.sqrt(self.noise[..., s.vel])
         P_pred = F @ self.P @ np.swapaxes(F, -1, -2)
-        self.q[..., s.pos] = np.where(clipped, s.q_kin_clipped, s.q_kin)
+        self.q[..., s.pos] = self.q_scale * np.where(clipped, s.q_kin_clipped, s.q_kin)
         P_pred += self.q[..., None] * self.eye
         innovation = obs - x_pred
         usable = np.ones(x.shape, dtype=bool)
@@ -176,7 +179,9 @@ def dynamics_process(model: DynamicsModel, dims: np.ndarray) -> Process:
     return process
 
 
-def fit_kalman(data: OfflineData, train: np.ndarray, model: DynamicsModel, *, min_rate: float) -> KalmanSpec:
+def fit_kalman(
+    data: OfflineData, train: np.ndarray, model: DynamicsModel, *, min_rate: float, q_scale: float = 1.0
+) -> KalmanSpec:
     """The estimator of `data`'s env with `model` as its process model. What it needs besides, from clean
     transitions: the kinematic pairs and their clips, each dim's error per step (the trapezoid rule's on the
     `train` rows, the model's on the others, which it did not learn from) and the episodes' start
@@ -212,7 +217,7 @@ def fit_kalman(data: OfflineData, train: np.ndarray, model: DynamicsModel, *, mi
         prior_mean=first.mean(0),
         prior_var=first.var(0),
     )
-    return KalmanSpec(structure, model, min_rate)
+    return KalmanSpec(structure, model, min_rate, q_scale)
 
 
 def _starts(data: OfflineData, rows: np.ndarray) -> np.ndarray:
@@ -246,17 +251,18 @@ class KalmanSpec:
     structure: Structure
     dynamics: DynamicsModel  # one model per seed: seed k's policy acts on seed k's estimates
     min_rate: float = 0.01
+    q_scale: float = 1.0
 
     def start(self) -> KalmanEstimator:
         process = dynamics_process(self.dynamics, self.structure.learned)
-        return KalmanEstimator(self.structure, process, min_rate=self.min_rate)
+        return KalmanEstimator(self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale)
 
 
 def save_kalman(path: Path, spec: KalmanSpec) -> None:
     fields = {
         f.name: np.asarray(getattr(spec.structure, f.name)).tolist() for f in dataclasses.fields(Structure)
     }
-    save_model(path, spec.dynamics, {"structure": fields, "min_rate": spec.min_rate})
+    save_model(path, spec.dynamics, {"structure": fields, "min_rate": spec.min_rate, "q_scale": spec.q_scale})
 
 
 def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> KalmanSpec:
@@ -269,4 +275,4 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
     model.load_state_dict(payload["state"])
     fields = payload["extra"]["structure"]
     structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
-    return KalmanSpec(structure, model, payload["extra"]["min_rate"])
+    return KalmanSpec(structure, model, payload["extra"]["min_rate"], payload["extra"]["q_scale"])

@@ -29,9 +29,13 @@ def _filter_dynamics() -> DynamicsSettings:
 class Settings:
     dynamics: DynamicsSettings = field(default_factory=_filter_dynamics)
     min_rate: float = 0.01  # the slowest rate at which the σ estimate follows the innovations
+    # [decision] the factor on the process noise measured on clean held-out transitions: a noisy closed loop
+    # meets states the model errs on more. Chosen on tuning episodes, not the protocol's (docs/kalman.md)
+    process_noise_scale: float = 16.0
 
     def __post_init__(self) -> None:
         _check(0 < self.min_rate <= 1, "min_rate", "must be in (0, 1]")
+        _check(self.process_noise_scale > 0, "process_noise_scale", "must be > 0")
 
 
 def fit(
@@ -48,7 +52,9 @@ def with_estimator(
     # its own model, not the dynamics stage's: the lr anneals to 0 (CCIL's stays constant), which lowered the
     # held-out velocity error by 10-20% in a probe on Hopper; the estimates are only as good as that error
     model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=f"{desc} filter", anneal=True)
-    spec = fit_kalman(train.data, train.train, model, min_rate=options.min_rate)
+    spec = fit_kalman(
+        train.data, train.train, model, min_rate=options.min_rate, q_scale=options.process_noise_scale
+    )
     s = spec.structure
     measured = {
         "kinematic_error": (s.q_kin**0.5).tolist(),  # per step, on clean transitions
