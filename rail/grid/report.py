@@ -356,6 +356,9 @@ def tsne_figure(grid: Grid, path: Path) -> int:
 def discriminator_figure(grid: Grid, path: Path) -> int:
     sizes = grid.paper.discriminator_sizes
     panels = 0
+    if not sizes.expert_episodes:  # a grid without the figure's cells
+        path.unlink(missing_ok=True)
+        return panels
     fig = Figure(figsize=(4.5 * len(sizes.expert_episodes), 3.4 * len(grid.paper.envs)), layout="constrained")
     axes = fig.subplots(len(grid.paper.envs), len(sizes.expert_episodes), squeeze=False)
     for r, env_id in enumerate(grid.paper.envs):
