@@ -275,4 +275,5 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
     model.load_state_dict(payload["state"])
     fields = payload["extra"]["structure"]
     structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
-    return KalmanSpec(structure, model, payload["extra"]["min_rate"], payload["extra"]["q_scale"])
+    extra = payload["extra"]
+    return KalmanSpec(structure, model, extra["min_rate"], extra.get("q_scale", 1.0))  # files before the scale: 1
