@@ -276,4 +276,6 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
     fields = payload["extra"]["structure"]
     structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
     extra = payload["extra"]
-    return KalmanSpec(structure, model, extra["min_rate"], extra.get("q_scale", 1.0))  # files before the scale: 1
+    return KalmanSpec(
+        structure, model, extra["min_rate"], extra.get("q_scale", 1.0)
+    )  # files before the scale: 1
