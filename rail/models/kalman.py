@@ -275,7 +275,5 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
     model.load_state_dict(payload["state"])
     fields = payload["extra"]["structure"]
     structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
-    extra = payload["extra"]
-    return KalmanSpec(
-        structure, model, extra["min_rate"], extra.get("q_scale", 1.0)
-    )  # files before the scale: 1
+    extra = payload["extra"]  # a file from before the process-noise scale had none: 1
+    return KalmanSpec(structure, model, extra["min_rate"], extra.get("q_scale", 1.0))
