@@ -273,7 +273,7 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
     model = DynamicsModel(**payload["kwargs"])
     model.check_dims(obs_dim, act_dim, seeds, str(path))
     model.load_state_dict(payload["state"])
-    fields = payload["extra"]["structure"]
-    structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in fields.items()})
-    extra = payload["extra"]  # a file from before the process-noise scale had none: 1
+    extra = payload["extra"]
+    structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in extra["structure"].items()})
+    # a file from before the process-noise scale has none: 1
     return KalmanSpec(structure, model, extra["min_rate"], extra.get("q_scale", 1.0))
