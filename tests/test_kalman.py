@@ -261,3 +261,110 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         "extra"
     ]  # CCIL's labels from the grid's shared dynamics cell, its filter
     assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
+
+
+# ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------
+
+
+class _Recorder(_Echo):
+    """Hands the noisy observation on and records the actions it is told were taken."""
+
+    def __init__(self) -> None:
+        self.actions: list[np.ndarray] = []
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        self.actions.append(np.where(alive[..., None], action, np.nan))
+        return obs.copy()
+
+
+def two_replayed_episodes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of two episodes of 3 and 5 steps: obs (8, 2), action (8, 1) = the row's index, episode ids."""
+    obs = np.arange(16, dtype=np.float64).reshape(8, 2)
+    return obs, np.arange(8, dtype=np.float64)[:, None], np.array([4, 4, 4, 7, 7, 7, 7, 7])
+
+
+def test_replayed_estimates_follow_the_rows_and_their_actions() -> None:
+    from rail.methods.offline.ccil_kalman_replay import ReplaySettings, replayed_estimates
+
+    obs, action, episode = two_replayed_episodes()
+    recorder = _Recorder()
+    spec = type("Spec", (), {"start": lambda self: recorder})()
+    settings = ReplaySettings(draws=3, sigma_max=0.0)
+    estimates = replayed_estimates(spec, obs, action, episode, settings, obs_std=np.ones(2), seeds=[0, 1])
+    assert estimates.shape == (2, 3 * 8, 2)
+    np.testing.assert_array_equal(estimates, np.broadcast_to(np.tile(obs, (3, 1)), estimates.shape))
+    # at step t every live replay is told the action of its episode's step t - 1
+    told = np.stack(recorder.actions)[:, 0, :, 0]  # (steps - 1, replays): episode 4 then 7, three times
+    np.testing.assert_array_equal(told[:, 0], [0, 1, np.nan, np.nan])
+    np.testing.assert_array_equal(told[:, 1], [3, 4, 5, 6])
+    np.testing.assert_array_equal(told[:, 2:], np.tile(told[:, :2], (1, 2)))
+
+
+def test_replays_take_turns_at_the_noise_shapes_and_each_seed_has_its_own_stream() -> None:
+    from rail.methods.offline.ccil_kalman_replay import ReplaySettings, replayed_estimates
+
+    obs, action, episode = np.zeros((2000, 2)), np.zeros((2000, 1)), np.repeat([0, 1], 1000)
+    obs_std = np.array([1.0, 10.0])
+    settings = ReplaySettings(draws=40, sigma_max=0.2)
+    both = replayed_estimates(_Echo(), obs, action, episode, settings, obs_std=obs_std, seeds=[0, 1])
+    alone = replayed_estimates(_Echo(), obs, action, episode, settings, obs_std=obs_std, seeds=[1])
+    np.testing.assert_array_equal(both[1], alone[0])
+    assert not np.allclose(both[0], both[1])
+    # per seed, draw, episode and dim: σ (raw) or σ · obs_std (std)
+    spread = both.reshape(2, 40, 2, 1000, 2).std(3)
+    ratio = spread[..., 1] / spread[..., 0]
+    np.testing.assert_allclose(ratio[:, 0::2], 1.0, rtol=0.15)  # replays 0, 2, ... of each episode: raw
+    np.testing.assert_allclose(ratio[:, 1::2], 10.0, rtol=0.15)  # replays 1, 3, ...: std
+    sigma = spread[..., 0]  # σ ~ U(0, 0.2) per replay (each episode its own): mean 0.1, sd 0.058
+    assert sigma.max() < 0.21 and 0.08 < sigma.mean() < 0.12 and sigma.std() > 0.04
+
+
+def test_replayed_estimates_of_the_spring_are_sharper_than_its_observations() -> None:
+    """The training target: with the system's own model the estimates err far less than one observation."""
+    from rail.methods.offline.ccil_kalman_replay import ReplaySettings, replayed_estimates
+
+    x, states = np.array([0.05, 0.0]), []
+    for _ in range(600):
+        states.append(x)
+        v_next = x[1] + (A @ x)[0]
+        x = np.array([x[0] + DT / 2 * (x[1] + v_next), v_next])
+    obs = np.array(states)
+    spec = type("Spec", (), {"start": lambda self: KalmanEstimator(spring_structure(), spring)})()
+    settings = ReplaySettings(draws=16, sigma_max=0.1, shapes=["raw"])
+    estimates = replayed_estimates(
+        spec, obs, np.zeros((600, 1)), np.zeros(600), settings, obs_std=np.ones(2), seeds=[0]
+    )
+    error = estimates[0].reshape(16, 600, 2)[:, 100:] - obs[100:]  # after the filter has settled
+    assert np.sqrt((error[..., 0] ** 2).mean()) < 0.3 * 0.1 / 3**0.5  # the noise's rms is 0.1 / √3
+
+
+def test_ccil_kalman_replay_has_ccil_kalmans_estimator_and_learns_from_the_replays() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import ccil_kalman, ccil_kalman_replay, method_settings
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)
+    train = training_set(data, holdout=data.episode == 0)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    tiny = dataclasses.asdict(tiny_dynamics())
+    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
+    base = ccil_kalman.fit(
+        train,
+        cfg,
+        seeds=[0, 1],
+        weighting="sample",
+        options=method_settings("ccil-kalman", {"ccil-kalman": own}),
+        desc="ccil-kalman",
+    )
+    own["replay"] = {"draws": 4}
+    options = method_settings("ccil-kalman-replay", {"ccil-kalman-replay": own})
+    fitted = ccil_kalman_replay.fit(
+        train, cfg, seeds=[0, 1], weighting="sample", options=options, desc="ccil-kalman-replay"
+    )
+    np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
+    expert = int((train.train & data.is_expert).sum())
+    assert fitted.extra["replay"]["rows"] == 4 * expert
+    assert fitted.rows == base.rows + 4 * expert  # every seed learns from its own replays too
+    assert fitted.extra["labels"] == base.extra["labels"]
+    trained, plain = fitted.policy.state_dict(), base.policy.state_dict()
+    assert any(not torch.equal(value, plain[name]) for name, value in trained.items())

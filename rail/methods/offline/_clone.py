@@ -69,6 +69,27 @@ def clone_rows(
     return Fitted(policy, log, len(obs), None)
 
 
+def with_seed_rows(
+    obs: np.ndarray,
+    action: np.ndarray,
+    weights: np.ndarray,
+    seed_obs: np.ndarray,
+    seed_action: np.ndarray,
+    seed_weights: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows every seed shares, with per-seed sampling weights (N, R), then each seed's own rows: seed k's
+    (seed_obs[k], seed_action[k]) at seed_weights[k], at 0 for the other seeds (which have their own)."""
+    n, count = seed_weights.shape
+    own = np.zeros((n, n * count))
+    for k in range(n):
+        own[k, k * count : (k + 1) * count] = seed_weights[k]
+    return (
+        np.concatenate([obs, seed_obs.reshape(n * count, -1)]),
+        np.concatenate([action, seed_action.reshape(n * count, -1)]),
+        np.concatenate([weights, own], axis=1),
+    )
+
+
 def bc_settings(cfg: PolicyConfig, weighting: str = "sample") -> BCSettings:
     return BCSettings(
         steps=cfg.steps,

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from rail.config import PolicyConfig, _check
 from rail.methods.offline import Fitted, TrainingSet, bc_expert
 from rail.models.dynamics import DynamicsSettings, fit_dynamics
-from rail.models.kalman import fit_kalman
+from rail.models.kalman import KalmanSpec, fit_kalman
 
 DISCRIMINATOR = None
 
@@ -49,6 +50,14 @@ def with_estimator(
     fitted: Fitted, train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
 ) -> Fitted:
     """`fitted` acting on a Kalman estimate: its process model trained on `train`, what it measured kept."""
+    spec, measured = fit_estimator(train, options, seeds=seeds, desc=desc)
+    return dataclasses.replace(fitted, estimator=spec, extra={**fitted.extra, **measured})
+
+
+def fit_estimator(
+    train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
+) -> tuple[KalmanSpec, dict[str, Any]]:
+    """The Kalman estimator of train's env, one process model per seed, and what it measured."""
     # its own model, not the dynamics stage's: the lr anneals to 0 (CCIL's stays constant), which lowered the
     # held-out velocity error by 10-20% in a probe on Hopper; the estimates are only as good as that error
     model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=f"{desc} filter", anneal=True)
@@ -62,5 +71,4 @@ def with_estimator(
         "velocity_clip": s.v_clip.tolist(),
         "model_error": (s.q_learned**0.5).tolist(),  # per seed and learned dim, held-out
     }
-    extra = {**fitted.extra, "kalman": measured, "filter_dynamics": model.report}
-    return dataclasses.replace(fitted, estimator=spec, extra=extra)
+    return spec, {"kalman": measured, "filter_dynamics": model.report}

@@ -11,7 +11,7 @@ its minibatches from D_E and its own labels only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -19,7 +19,7 @@ import torch
 from rail.config import PolicyConfig, _check
 from rail.errors import RailError
 from rail.methods.offline import Fitted, TrainingSet
-from rail.methods.offline._clone import clone_rows
+from rail.methods.offline._clone import clone_rows, with_seed_rows
 from rail.models.dynamics import (
     CCIL_DYNAMICS,
     DynamicsModel,
@@ -137,14 +137,8 @@ def training_rows(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """D_E then every model's labels, as rows, and per-model sampling weights (N, rows): D_E at
     `expert_weight`, a model's kept labels at 1, the dropped ones and the other models' at 0."""
-    n, count = labels.keep.shape
-    weights = np.zeros((n, len(obs) + n * count))
-    weights[:, : len(obs)] = expert_weight
-    for k in range(n):
-        weights[k, len(obs) + k * count : len(obs) + (k + 1) * count] = labels.keep[k]
-    rows_obs = np.concatenate([obs, labels.obs.reshape(n * count, -1)])
-    rows_action = np.concatenate([action, labels.action.reshape(n * count, -1)])
-    return rows_obs, rows_action, weights
+    shared = np.full((labels.keep.shape[0], len(obs)), expert_weight)
+    return with_seed_rows(obs, action, shared, labels.obs, labels.action, labels.keep.astype(np.float64))
 
 
 def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
@@ -154,6 +148,16 @@ def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSet
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
+    obs, action, weights, extra = expert_and_labels(train, options, seeds=seeds, desc=desc)
+    fitted = clone_rows(train, obs, action, weights, cfg, seeds=seeds, desc=desc, weighting="sample")
+    return Fitted(fitted.policy, fitted.log, counted_rows(weights), None, extra)
+
+
+def expert_and_labels(
+    train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """CCIL's BC rows (training_rows) for train's env, made with the grid's shared dynamics model (else one
+    of its own), and what it measured."""
     env_id = train.data.env_id
     if env_id not in options.labels:
         raise RailError(f"{desc}: methods.ccil field 'labels' has no entry for {env_id}")
@@ -171,14 +175,17 @@ def fit(
     balance = label_settings.kind == "noisy_action" and label_settings.balance
     expert_weight = 1.0 + label_settings.num_labels if balance else 1.0
     obs, action, weights = training_rows(data.obs[rows], data.action[rows], labels, expert_weight)
-    fitted = clone_rows(train, obs, action, weights, cfg, seeds=seeds, desc=desc, weighting="sample")
-    kept = labels.keep.sum(1)
     extra = {
         "dynamics": model.report,
         "labels": {
             "made": int(labels.keep.shape[1]),
-            "kept": kept.tolist(),
+            "kept": labels.keep.sum(1).tolist(),
             "distance_median": np.median(labels.distance, axis=1).tolist(),
         },
     }
-    return Fitted(fitted.policy, fitted.log, len(rows) + round(float(kept.mean())), None, extra)
+    return obs, action, weights, extra
+
+
+def counted_rows(weights: np.ndarray) -> int:
+    """The rows a seed learns from (weight > 0), on average over the seeds."""
+    return round(float((weights > 0).sum(1).mean()))
