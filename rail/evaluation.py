@@ -41,7 +41,7 @@ def evaluate_policy(
     for every seed, method and σ (common random numbers), so differences come from the policies. With an
     `estimator`, the policies act on its estimate from the noisy observations and their own actions."""
     act = NumpyPolicy(policy)
-    n = policy.net.n_models
+    n = policy.n_seeds
     envs = [
         [
             ObservationNoise(make_env(env_id), sigma=sigma, space=space, obs_std=obs_std)

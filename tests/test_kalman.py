@@ -368,3 +368,28 @@ def test_ccil_kalman_replay_has_ccil_kalmans_estimator_and_learns_from_the_repla
     assert fitted.extra["labels"] == base.extra["labels"]
     trained, plain = fitted.policy.state_dict(), base.policy.state_dict()
     assert any(not torch.equal(value, plain[name]) for name, value in trained.items())
+
+
+def test_ccil_kalman_ensemble_trains_members_per_seed_on_ccils_rows_with_ccil_kalmans_estimator() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import ccil_kalman, ccil_kalman_ensemble, method_settings
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)
+    train = training_set(data, holdout=data.episode == 0)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    tiny = dataclasses.asdict(tiny_dynamics())
+    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
+    kw = dict(seeds=[0, 1], weighting="sample")
+    base = ccil_kalman.fit(
+        train, cfg, **kw, options=method_settings("ccil-kalman", {"ccil-kalman": own}), desc="ccil-kalman"
+    )
+    options = method_settings("ccil-kalman-ensemble", {"ccil-kalman-ensemble": {**own, "members": 3}})
+    fitted = ccil_kalman_ensemble.fit(train, cfg, **kw, options=options, desc="ccil-kalman-ensemble")
+    assert fitted.policy.net.n_models == 6 and fitted.policy.members == 3
+    assert fitted.rows == base.rows and fitted.extra["labels"] == base.extra["labels"]
+    np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
+    returns = evaluate_policy(
+        fitted.policy, "Hopper-v5", sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0
+    )
+    assert returns.shape == (2, 2)  # one return per seed and episode, not per member

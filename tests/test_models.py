@@ -44,6 +44,32 @@ def test_numpy_forward_matches_torch() -> None:
     )
 
 
+def test_an_ensemble_seed_acts_with_its_members_mean_and_member_zero_is_the_plain_policy(tmp_path) -> None:
+    from rail.models.nets import GaussianPolicy, select_model
+    from rail.models.numpy_nets import NumpyPolicy
+
+    kw = small_policy(3, 2, 8, [4, 6]).kwargs
+    plain = GaussianPolicy(**{**kw, "obs_mean": np.zeros(3), "obs_std": np.ones(3)})
+    ensemble = GaussianPolicy(**{**kw, "obs_mean": np.zeros(3), "obs_std": np.ones(3), "members": 3})
+    assert ensemble.net.n_models == 6 and ensemble.n_seeds == 2
+    obs = np.random.default_rng(0).normal(size=(2, 5, 3))
+    with torch.no_grad():
+        mu = ensemble(torch.as_tensor(np.repeat(obs, 3, axis=0), dtype=torch.float32))[0].numpy()
+        torch.testing.assert_close(
+            ensemble.net.weights[0][[0, 3]], plain.net.weights[0]
+        )  # member 0: the seed's
+    want = mu.reshape(2, 3, 5, 2).mean(1)
+    np.testing.assert_allclose(NumpyPolicy(ensemble)(obs), want, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(want, mu.reshape(2, 3, 5, 2)[:, 0], atol=1e-3)  # the members differ
+    one = select_model(ensemble, 1)  # seed 6 with its three members
+    np.testing.assert_allclose(NumpyPolicy(one)(obs[1:]), want[1:], rtol=1e-5, atol=1e-6)
+    save_model(tmp_path / "e.pt", ensemble)
+    back = load_model(tmp_path / "e.pt", obs_dim=3)
+    np.testing.assert_allclose(NumpyPolicy(back)(obs), want, rtol=1e-5, atol=1e-6)
+    with pytest.raises(RailError, match="one network"):
+        NumpyPolicy(ensemble).act(obs[0, 0], np.zeros(2), -np.ones(2), np.ones(2))
+
+
 def test_gaussian_log_prob_by_hand() -> None:
     policy = small_policy(2, 1, 4, [0])
     with torch.no_grad():

@@ -56,8 +56,11 @@ def train_bc(
     seed: int,
     desc: str,
 ) -> list[dict[str, float]]:
-    """Train every model of `policy` on (obs, action) rows; `weights` (N, M) per model, or None for plain BC."""
+    """Train every model of `policy` on (obs, action) rows; `weights` (N, M) per seed (an ensemble's members
+    share their seed's), or None for plain BC."""
     n = policy.net.n_models
+    if weights is not None and policy.members > 1:
+        weights = np.repeat(weights, policy.members, axis=0)
     if weights is not None and weights.shape != (n, len(obs)):
         raise ValueError(f"weights must be ({n}, {len(obs)}), got {weights.shape}")
     generator = torch.Generator().manual_seed(seed)

@@ -18,6 +18,7 @@ from rail.io import atomic_path
 from rail.models.mlp import StackedMLP
 
 LOG_2PI = math.log(2 * math.pi)
+MEMBER_SEED_OFFSET = 1 << 24  # an ensemble member's init seed: apart from every seed's own
 
 
 def _saved_kwargs(arguments: dict[str, Any]) -> dict[str, Any]:
@@ -41,7 +42,9 @@ class _ZScore(nn.Module):
 
 
 class GaussianPolicy(nn.Module):
-    """π(a|s) = N(μ(s), diag σ(s)²): an MLP outputs μ and log σ (clamped); evaluation acts with μ."""
+    """π(a|s) = N(μ(s), diag σ(s)²): an MLP outputs μ and log σ (clamped); evaluation acts with μ.
+    `n_models` seeds are stacked; with `members` > 1 each seed is an ensemble of that many networks, trained
+    alike on their own minibatches, whose mean μ is the seed's action (`net` stacks seed-major)."""
 
     def __init__(
         self,
@@ -55,15 +58,26 @@ class GaussianPolicy(nn.Module):
         obs_std: np.ndarray,
         log_std_min: float,
         log_std_max: float,
+        members: int = 1,
     ) -> None:
         super().__init__()
         self.kwargs = _saved_kwargs(locals())
         self.z = _ZScore(obs_mean, obs_std)
-        self.net = StackedMLP(n_models, [obs_dim, *hidden, 2 * act_dim], seeds)
+        self.net = StackedMLP(
+            n_models * members, [obs_dim, *hidden, 2 * act_dim], member_seeds(seeds, members)
+        )
         self.act_dim, self.log_std_min, self.log_std_max = act_dim, log_std_min, log_std_max
 
+    @property
+    def n_seeds(self) -> int:
+        return self.kwargs["n_models"]
+
+    @property
+    def members(self) -> int:
+        return self.kwargs.get("members", 1)  # a policy pickled before ensembles has none
+
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """obs (N, B, obs_dim) -> mean, log_std, each (N, B, act_dim)."""
+        """obs (N, B, obs_dim) -> mean, log_std, each (N, B, act_dim); N: every network of the stack."""
         out = self.net(self.z(obs))
         mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
@@ -72,6 +86,12 @@ class GaussianPolicy(nn.Module):
         """log π(a|s), (N, B), in float32 even when the network ran under bfloat16 autocast."""
         mean, log_std = self(obs)
         return gaussian_log_prob(action, mean.float(), log_std.float())
+
+
+def member_seeds(seeds: list[int], members: int) -> list[int]:
+    """The init seed of every network of a stack of ensembles: member 0 of a seed has the seed's own (an
+    ensemble of one is the plain policy), member m > 0 its own stream."""
+    return [seed + m * MEMBER_SEED_OFFSET for seed in seeds for m in range(members)]
 
 
 def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -151,8 +171,10 @@ def load_model(path: Path, *, obs_dim: int | None = None, act_dim: int | None = 
 
 
 def select_model(model: GaussianPolicy | Discriminator, k: int) -> Any:
-    """Model k of a stack, as a stack of one (the online phase deploys one seed at a time)."""
+    """Model k of a stack, as a stack of one (the online phase deploys one seed at a time); an ensemble's
+    seed k keeps its members."""
     kwargs = model.kwargs
+    members = kwargs.get("members", 1)
     one = type(model)(
         **{
             **kwargs,
@@ -164,6 +186,6 @@ def select_model(model: GaussianPolicy | Discriminator, k: int) -> Any:
     )
     with torch.no_grad():
         for dst, src in zip(one.net.parameters(), model.net.parameters(), strict=True):
-            dst.copy_(src[k : k + 1])
+            dst.copy_(src[k * members : (k + 1) * members])
     one.extra = getattr(model, "extra", {})
     return one

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rail.errors import RailError
 from rail.models import kernels
 from rail.models.mlp import numpy_forward
 from rail.models.nets import Discriminator, GaussianPolicy
@@ -18,20 +19,25 @@ class NumpyPolicy:
         self.layers = policy.net.numpy_layers()
         self.mean = policy.z.mean.numpy()
         self.std = policy.z.std.numpy()
-        self.act_dim = policy.act_dim
+        self.act_dim, self.members = policy.act_dim, policy.members
         self.log_std_min, self.log_std_max = policy.log_std_min, policy.log_std_max
         folded = _fold_zscore(self.layers, self.mean, self.std)
         self.row_weights = tuple(np.ascontiguousarray(w, np.float32) for w, _ in folded)
         self.row_biases = tuple(np.ascontiguousarray(b, np.float32) for _, b in folded)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """obs (N, B, obs_dim) -> action means (N, B, act_dim)."""
+        """obs (N seeds, B, obs_dim) -> action means (N, B, act_dim); an ensemble's: its members' mean."""
         z = ((obs - self.mean) / self.std).astype(np.float32)
-        return numpy_forward(self.layers, z)[..., : self.act_dim]
+        if self.members == 1:
+            return numpy_forward(self.layers, z)[..., : self.act_dim]
+        mu = numpy_forward(self.layers, np.repeat(z, self.members, axis=0))[..., : self.act_dim]
+        return mu.reshape(len(z), self.members, *mu.shape[1:]).mean(1)
 
     def act(self, obs: np.ndarray, noise: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """μ(s) + σ(s)·noise of model 0 for one observation (obs_dim,), clipped to [low, high]: one compiled
         call (the per-step path)."""
+        if self.members != 1:
+            raise RailError("the per-step path serves one network; an ensemble policy acts through __call__")
         out = kernels.mlp_row(obs, self.row_weights, self.row_biases)
         return kernels.gaussian_action(out, noise, self.log_std_min, self.log_std_max, low, high)
 

@@ -12,8 +12,9 @@ from rail.methods.offline import Fitted, TrainingSet
 from rail.models.nets import GaussianPolicy
 
 
-def new_policy(train: TrainingSet, cfg: PolicyConfig, seeds: list[int]) -> GaussianPolicy:
+def new_policy(train: TrainingSet, cfg: PolicyConfig, seeds: list[int], members: int = 1) -> GaussianPolicy:
     return GaussianPolicy(
+        members=members,
         n_models=len(seeds),
         obs_dim=train.data.obs.shape[1],
         act_dim=train.data.action.shape[1],
@@ -60,9 +61,11 @@ def clone_rows(
     seeds: list[int],
     desc: str,
     weighting: str = "sample",
+    members: int = 1,
 ) -> Fitted:
-    """BC on the given (obs, action) rows (e.g. with made-up ones), states z-scored by train's density."""
-    policy = new_policy(train, cfg, seeds)
+    """BC on the given (obs, action) rows (e.g. with made-up ones), states z-scored by train's density; with
+    `members` > 1 every seed is an ensemble of that many policies."""
+    policy = new_policy(train, cfg, seeds, members)
     log = train_bc(
         policy, obs, action, weights=weights, settings=bc_settings(cfg, weighting), seed=seeds[0], desc=desc
     )
