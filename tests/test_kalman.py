@@ -196,6 +196,24 @@ def test_bc_kalman_is_bc_experts_policy_with_an_estimator_fitted_on_the_data() -
     assert len(fitted.extra["kalman"]["model_error"]) == 2
 
 
+def test_a_shared_process_model_is_the_one_the_method_would_train() -> None:
+    from rail.methods.offline import bc_kalman, method_settings
+    from rail.models.dynamics import fit_dynamics
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)
+    train = training_set(data, holdout=data.episode == 0)
+    options = method_settings("bc-kalman", {"bc-kalman": {"dynamics": dataclasses.asdict(tiny_dynamics())}})
+    own, _ = bc_kalman.fit_estimator(train, options, seeds=[0, 1], desc="own")
+    model = fit_dynamics(train, options.dynamics, seeds=[0, 1], desc="grid", anneal=bc_kalman.FILTER_ANNEAL)
+    given = dataclasses.replace(train, filter_dynamics=model)
+    shared, _ = bc_kalman.fit_estimator(given, options, seeds=[0, 1], desc="shared")
+    assert shared.dynamics is model
+    np.testing.assert_array_equal(shared.structure.q_learned, own.structure.q_learned)  # bit for bit
+    with pytest.raises(RailError, match="seeds"):
+        bc_kalman.fit_estimator(given, options, seeds=[0], desc="other seeds")
+
+
 def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
     from rail.config import PolicyConfig
     from rail.methods.offline import ccil, ccil_kalman, method_settings
@@ -231,7 +249,7 @@ def test_data_of_other_dims_than_the_env_is_refused() -> None:
 @pytest.mark.agents
 def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None:
     from rail.grid.executor import LocalExecutor
-    from rail.grid.run import run_grid
+    from rail.grid.run import plan, run_grid
     from rail.grid.spec import PaperConfig, paper_cells
     from rail.grid.store import ResultStore
     from tests.test_dynamics import tiny_dynamics
@@ -249,8 +267,11 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
         online=dataclasses.replace(PaperConfig().online, methods=[]),
     )
-    run_grid(paper, params, LocalExecutor(), log=lambda line: None)
     store = ResultStore(Path(paper.results))
+    models = [t for t in plan(paper, params, store).tasks if t.name == "dynamics"]
+    assert len(models) == 2  # CCIL's and the filter's (shared by both Kalman methods), of the same settings
+    assert {t.cell.settings.get("anneal", False) for t in models} == {False, True}
+    run_grid(paper, params, LocalExecutor(), log=lambda line: None)
     cells = {c.method: c for c in paper_cells(paper, params) if c.kind == "offline"}
     stored = {m: store.load(cell) for m, cell in cells.items()}
     plain, filtered = (stored[m]["evaluation"]["raw"] for m in ("bc-expert", "bc-kalman"))
@@ -261,6 +282,7 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         "extra"
     ]  # CCIL's labels from the grid's shared dynamics cell, its filter
     assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
+    assert ccil_kalman["kalman"] == stored["bc-kalman"]["extra"]["kalman"]  # one process model
 
 
 # ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------

@@ -25,6 +25,7 @@ from rail.grid.spec import (
     PaperConfig,
     discriminator_cell,
     dynamics_cell,
+    filter_dynamics_cell,
     offline_cell,
     paper_cells,
 )
@@ -81,13 +82,15 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
             result.tasks.append(task)
 
     def need_offline(cell: Cell) -> None:
-        """An offline cell's task and what it needs: its discriminator and dynamics model, if any."""
+        """An offline cell's task and what it needs: its discriminator and dynamics models, if any."""
         disc = _discriminator_of(cell, params)
         dynamics = dynamics_cell(params, cell.data, cell.method, cell.seeds)
-        for upstream, name in ((disc, "discriminate"), (dynamics, "dynamics")):
+        filtering = filter_dynamics_cell(params, cell.data, cell.method, cell.seeds)
+        upstreams = ((disc, "discriminate"), (dynamics, "dynamics"), (filtering, "dynamics"))
+        for upstream, name in upstreams:
             if upstream is not None:
                 need(Task(name, cell.data, upstream, (cell.data.key,)))
-        keys = (disc.key if disc else None, dynamics.key if dynamics else None)
+        keys = tuple(upstream.key if upstream else None for upstream, _ in upstreams)
         need(Task("offline", cell.data, cell, (cell.data.key, *keys)))
 
     for cell in result.missing:

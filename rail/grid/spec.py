@@ -238,6 +238,23 @@ def dynamics_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int,
     return Cell("dynamics", data, "", seeds, {"dynamics": dataclasses.asdict(settings)})
 
 
+def filter_dynamics_cell(params: Params, data: DataSpec, method: str, seeds: tuple[int, ...]) -> Cell | None:
+    """The process model of the Kalman estimator `method` acts on (shared by every method with the same
+    filter settings), or None. Its lr anneals, which sets it apart from a dynamics cell of equal settings."""
+    from rail.methods.offline import bc_kalman, method_settings, needs_filter_dynamics
+
+    settings = needs_filter_dynamics(method, method_settings(method, params.methods))
+    if settings is None:
+        return None
+    return Cell(
+        "dynamics",
+        data,
+        "",
+        seeds,
+        {"dynamics": dataclasses.asdict(settings), "anneal": bc_kalman.FILTER_ANNEAL},
+    )
+
+
 OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator
 
 

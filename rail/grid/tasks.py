@@ -152,25 +152,32 @@ def discriminate(cell: Any, prepared: Timed) -> Output:
 
 
 def dynamics(cell: Any, prepared: Timed) -> Output:
-    """A dynamics model per seed of the block (CCIL's), for every method that learns from it."""
+    """A dynamics model per seed of the block (CCIL's, or a Kalman estimator's), for every method using it."""
     from rail import config
     from rail.models.dynamics import DynamicsSettings, fit_dynamics
 
     settings = config.from_dict(DynamicsSettings, cell.settings["dynamics"], source=f"cell {cell.label}")
-    model = fit_dynamics(prepared.value.carry, settings, seeds=list(cell.seeds), desc=cell.label)
+    anneal = cell.settings.get("anneal", False)  # a Kalman estimator's process model
+    model = fit_dynamics(
+        prepared.value.carry, settings, seeds=list(cell.seeds), desc=cell.label, anneal=anneal
+    )
     return Output(model.report, model)
 
 
 def offline(
-    cell: Any, prepared: Timed, discriminator: Timed | None = None, dynamics: Timed | None = None
+    cell: Any,
+    prepared: Timed,
+    discriminator: Timed | None = None,
+    dynamics: Timed | None = None,
+    filter_dynamics: Timed | None = None,
 ) -> Output:
     """Train a method's seed block and evaluate it under the protocol; the policies go on (online cells)."""
     base = prepared.value.carry
     d = {}
     if discriminator is not None:
         d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
-    model = dynamics.value.carry if dynamics is not None else None
-    train = TrainingSet(base.data, base.density, d, model)
+    shared = [x.value.carry if x is not None else None for x in (dynamics, filter_dynamics)]
+    train = TrainingSet(base.data, base.density, d, *shared)
     policy_cfg = _group("policy", cell)
     fitted = fit(
         cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label

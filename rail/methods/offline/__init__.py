@@ -7,7 +7,10 @@ A method module defines
 - if it learns from a dynamics model, `dynamics_settings(options, env_id, where) -> DynamicsSettings`: the
   grid trains that model once per data set, seeds and settings, and hands it over in `TrainingSet.dynamics`;
 - if its policy acts on an estimate of the state rather than on the observation, `Fitted.estimator`: the
-  evaluation (and the policy stage's `estimator.pt`) carry it;
+  evaluation (and the policy stage's `estimator.pt`) carry it; if that estimator is a Kalman filter,
+  `filter_dynamics_settings(options) -> DynamicsSettings`: the grid trains its process model once per data
+  set, seeds and settings (for every method with the same filter) and hands it over in
+  `TrainingSet.filter_dynamics`;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `methods: {NAME: {...}}` fills it, it
   reaches `fit` and `discriminator_loss` as `options`, and only this method's grid cells (offline and
   discriminator) have it in their key; a `weighting` field there stands in for `policy.weighting`.
@@ -43,6 +46,7 @@ class TrainingSet:
     dynamics: Any = (
         None  # a learned dynamics model (seeds stacked) the caller shares, else a method fits its own
     )
+    filter_dynamics: Any = None  # the same for the process model of a method's Kalman estimator
 
     @property
     def train(self) -> np.ndarray:
@@ -95,6 +99,12 @@ def needs_dynamics(name: str, options: Any, env_id: str) -> Any:
     """The DynamicsSettings of the model method `name` learns from on `env_id`, or None."""
     module = method_module(name)
     return module.dynamics_settings(options, env_id, name) if hasattr(module, "dynamics_settings") else None
+
+
+def needs_filter_dynamics(name: str, options: Any) -> Any:
+    """The DynamicsSettings of the process model of method `name`'s Kalman estimator, or None."""
+    module = method_module(name)
+    return module.filter_dynamics_settings(options) if hasattr(module, "filter_dynamics_settings") else None
 
 
 def settings_class(name: str) -> type | None:

@@ -18,6 +18,9 @@ from rail.models.dynamics import DynamicsSettings, fit_dynamics
 from rail.models.kalman import KalmanSpec, fit_kalman
 
 DISCRIMINATOR = None
+# the process model's lr anneals to 0 (CCIL's stays constant), which lowered the held-out velocity error by
+# 10-20% in a probe on Hopper; the estimates are only as good as that error
+FILTER_ANNEAL = True
 
 
 def _filter_dynamics() -> DynamicsSettings:
@@ -39,6 +42,10 @@ class Settings:
         _check(self.process_noise_scale > 0, "process_noise_scale", "must be > 0")
 
 
+def filter_dynamics_settings(options: Settings) -> DynamicsSettings:
+    return options.dynamics
+
+
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
@@ -58,9 +65,12 @@ def fit_estimator(
     train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
 ) -> tuple[KalmanSpec, dict[str, Any]]:
     """The Kalman estimator of train's env, one process model per seed, and what it measured."""
-    # its own model, not the dynamics stage's: the lr anneals to 0 (CCIL's stays constant), which lowered the
-    # held-out velocity error by 10-20% in a probe on Hopper; the estimates are only as good as that error
-    model = fit_dynamics(train, options.dynamics, seeds=seeds, desc=f"{desc} filter", anneal=True)
+    model = train.filter_dynamics  # the grid's shared model, else this method's own
+    if model is None:
+        model = fit_dynamics(
+            train, options.dynamics, seeds=seeds, desc=f"{desc} filter", anneal=FILTER_ANNEAL
+        )
+    model.check_dims(train.data.obs.shape[1], train.data.action.shape[1], seeds, desc)
     spec = fit_kalman(
         train.data, train.train, model, min_rate=options.min_rate, q_scale=options.process_noise_scale
     )

@@ -25,8 +25,12 @@ class Settings:
 
 
 def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
-    """CCIL's model, shared with the `ccil` rows (the filter's process model is the method's own)."""
+    """CCIL's model, shared with the `ccil` rows."""
     return ccil.dynamics_settings(options.ccil, env_id, where)
+
+
+def filter_dynamics_settings(options: Settings) -> DynamicsSettings:
+    return options.kalman.dynamics
 
 
 def fit(

@@ -13,9 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from rail.config import PolicyConfig, _check
-from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil
+from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil, ccil_kalman
 from rail.methods.offline._clone import clone_rows
-from rail.models.dynamics import DynamicsSettings
 
 DISCRIMINATOR = None
 
@@ -30,9 +29,9 @@ class Settings:
         _check(self.members >= 1, "members", "must be >= 1")
 
 
-def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
-    """CCIL's model, shared with the `ccil` rows (the filter's process model is the method's own)."""
-    return ccil.dynamics_settings(options.ccil, env_id, where)
+# the grid's hooks: CCIL's dynamics model and the filter's process model, as ccil-kalman's (shared with it)
+dynamics_settings = ccil_kalman.dynamics_settings
+filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
 
 
 def fit(

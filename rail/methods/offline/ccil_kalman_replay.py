@@ -19,9 +19,8 @@ from tqdm import tqdm
 
 from rail.config import PolicyConfig, _check
 from rail.evaluation import EstimatorSpec
-from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil
+from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil, ccil_kalman
 from rail.methods.offline._clone import clone_rows, with_seed_rows
-from rail.models.dynamics import DynamicsSettings
 
 DISCRIMINATOR = None
 REPLAY_STREAM = 3 << 20  # the replays' noise streams: apart from the other seeded draws
@@ -51,9 +50,9 @@ class Settings:
     replay: ReplaySettings = field(default_factory=ReplaySettings)
 
 
-def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSettings:
-    """CCIL's model, shared with the `ccil` rows (the filter's process model is the method's own)."""
-    return ccil.dynamics_settings(options.ccil, env_id, where)
+# the grid's hooks: CCIL's dynamics model and the filter's process model, as ccil-kalman's (shared with it)
+dynamics_settings = ccil_kalman.dynamics_settings
+filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
 
 
 def fit(
