@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -214,20 +215,28 @@ def test_a_shared_process_model_is_the_one_the_method_would_train() -> None:
         bc_kalman.fit_estimator(given, options, seeds=[0], desc="other seeds")
 
 
-def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
+def fit_ccil_kalman(name: str, **changes: Any) -> tuple[Any, Any, Any]:
+    """Method `name` of the ccil-kalman family (tiny settings, `changes` on top) on synthetic data of Hopper's
+    dims, seeds 0 and 1: (its Fitted, its TrainingSet, its settings)."""
     from rail.config import PolicyConfig
-    from rail.methods.offline import ccil, ccil_kalman, method_settings
+    from rail.methods.offline import fit, method_settings
     from tests.test_dynamics import synthetic, tiny_dynamics, training_set
 
     data = synthetic(obs_dim=11, act_dim=3)
     train = training_set(data, holdout=data.episode == 0)
     cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
     tiny = dataclasses.asdict(tiny_dynamics())
-    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
-    options = method_settings("ccil-kalman", {"ccil-kalman": own})
-    fitted = ccil_kalman.fit(
-        train, cfg, seeds=[0, 1], weighting="sample", options=options, desc="ccil-kalman"
-    )
+    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}, **changes}
+    options = method_settings(name, {name: own})
+    return fit(name, train, cfg, seeds=[0, 1], options=options, desc=name), train, options
+
+
+def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import ccil
+
+    fitted, train, options = fit_ccil_kalman("ccil-kalman")
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
     plain = ccil.fit(train, cfg, seeds=[0, 1], weighting="sample", options=options.ccil, desc="ccil")
     for name, value in plain.policy.state_dict().items():
         torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
@@ -361,30 +370,10 @@ def test_replayed_estimates_of_the_spring_are_sharper_than_its_observations() ->
 
 
 def test_ccil_kalman_replay_has_ccil_kalmans_estimator_and_learns_from_the_replays() -> None:
-    from rail.config import PolicyConfig
-    from rail.methods.offline import ccil_kalman, ccil_kalman_replay, method_settings
-    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
-
-    data = synthetic(obs_dim=11, act_dim=3)
-    train = training_set(data, holdout=data.episode == 0)
-    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
-    tiny = dataclasses.asdict(tiny_dynamics())
-    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
-    base = ccil_kalman.fit(
-        train,
-        cfg,
-        seeds=[0, 1],
-        weighting="sample",
-        options=method_settings("ccil-kalman", {"ccil-kalman": own}),
-        desc="ccil-kalman",
-    )
-    own["replay"] = {"draws": 4}
-    options = method_settings("ccil-kalman-replay", {"ccil-kalman-replay": own})
-    fitted = ccil_kalman_replay.fit(
-        train, cfg, seeds=[0, 1], weighting="sample", options=options, desc="ccil-kalman-replay"
-    )
+    base, train, _ = fit_ccil_kalman("ccil-kalman")
+    fitted, _, _ = fit_ccil_kalman("ccil-kalman-replay", replay={"draws": 4})
     np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
-    expert = int((train.train & data.is_expert).sum())
+    expert = int((train.train & train.data.is_expert).sum())
     assert fitted.extra["replay"]["rows"] == 4 * expert
     assert fitted.rows == base.rows + 4 * expert  # every seed learns from its own replays too
     assert fitted.extra["labels"] == base.extra["labels"]
@@ -393,21 +382,8 @@ def test_ccil_kalman_replay_has_ccil_kalmans_estimator_and_learns_from_the_repla
 
 
 def test_ccil_kalman_ensemble_trains_members_per_seed_on_ccils_rows_with_ccil_kalmans_estimator() -> None:
-    from rail.config import PolicyConfig
-    from rail.methods.offline import ccil_kalman, ccil_kalman_ensemble, method_settings
-    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
-
-    data = synthetic(obs_dim=11, act_dim=3)
-    train = training_set(data, holdout=data.episode == 0)
-    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
-    tiny = dataclasses.asdict(tiny_dynamics())
-    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
-    kw = dict(seeds=[0, 1], weighting="sample")
-    base = ccil_kalman.fit(
-        train, cfg, **kw, options=method_settings("ccil-kalman", {"ccil-kalman": own}), desc="ccil-kalman"
-    )
-    options = method_settings("ccil-kalman-ensemble", {"ccil-kalman-ensemble": {**own, "members": 3}})
-    fitted = ccil_kalman_ensemble.fit(train, cfg, **kw, options=options, desc="ccil-kalman-ensemble")
+    base, _, _ = fit_ccil_kalman("ccil-kalman")
+    fitted, _, _ = fit_ccil_kalman("ccil-kalman-ensemble", members=3)
     assert fitted.policy.net.n_models == 6 and fitted.policy.members == 3
     assert fitted.rows == base.rows and fitted.extra["labels"] == base.extra["labels"]
     np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
