@@ -491,11 +491,27 @@ def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "") -> T:
     unknown = sorted(set(data) - known)
     if unknown:
         raise RailError(f"{source}: unknown field '{prefix}{unknown[0]}' (known: {', '.join(sorted(known))})")
-    values = {key: _coerce(hints[key], value, source, f"{prefix}{key}") for key, value in data.items()}
+    defaults = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    values = {
+        key: _coerce(hints[key], _over_default(value, defaults[key]), source, f"{prefix}{key}")
+        for key, value in data.items()
+    }
     try:
         return cls(**values)
     except _FieldError as exc:
         raise RailError(f"{source}: field '{prefix}{exc.key}': {exc}") from None
+
+
+def _over_default(value: Any, f: dataclasses.Field) -> Any:
+    """A mapping given for a group whose default is a dataclass instance fills in the fields it leaves out from
+    that instance, which may differ from the group's class defaults (ccil-kalman-ensemble's filter); a nested
+    group does the same with its own default."""
+    if not isinstance(value, dict) or f.default_factory is dataclasses.MISSING:
+        return value
+    default = f.default_factory()
+    if not dataclasses.is_dataclass(default):
+        return value
+    return {**dataclasses.asdict(default), **value}  # a nested group given is merged by its own from_dict
 
 
 def _coerce(hint: Any, value: Any, source: str, key: str) -> Any:

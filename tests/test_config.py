@@ -139,3 +139,14 @@ def test_tier_plan_mixes_sources_and_leaves_out_empty_tiers() -> None:
     )
     assert cfg.tier_plan("Hopper-v5") == {"expert": "d4rl", "medium": "auto"}
     assert cfg.tier_plan("Ant-v5") == {"expert": "auto", "medium": "auto"}
+
+
+def test_a_partial_group_of_a_methods_settings_keeps_the_rest_of_its_default() -> None:
+    from rail.methods.offline import method_settings
+
+    ensemble = method_settings(
+        "ccil-kalman-ensemble", {"ccil-kalman-ensemble": {"kalman": {"min_rate": 0.05}}}
+    )
+    assert ensemble.kalman.min_rate == 0.05 and ensemble.kalman.process_noise_scale == 32.0  # its own default
+    kalman = method_settings("bc-kalman", {"bc-kalman": {"dynamics": {"epochs": 40}}})
+    assert kalman.dynamics.epochs == 40 and kalman.dynamics.data == "all"  # the filter's model, not CCIL's

@@ -19,10 +19,16 @@ from rail.methods.offline._clone import clone_rows
 DISCRIMINATOR = None
 
 
+def _ensemble_filter() -> bc_kalman.Settings:
+    # [decision] 32× the measured process noise, not ccil-kalman's 16: the ensemble's best on tuning episodes
+    # (evaluation seed 8919, not the protocol's; docs/kalman.md). The process model is ccil-kalman's (shared)
+    return bc_kalman.Settings(process_noise_scale=32.0)
+
+
 @dataclass(frozen=True)
 class Settings:
     ccil: ccil.Settings = field(default_factory=ccil.Settings)  # the labels and their dynamics model
-    kalman: bc_kalman.Settings = field(default_factory=bc_kalman.Settings)  # the filter and its process model
+    kalman: bc_kalman.Settings = field(default_factory=_ensemble_filter)  # the filter and its process model
     members: int = 5  # [decision] policies per seed; the training cost grows with it (≈ linearly)
 
     def __post_init__(self) -> None:
