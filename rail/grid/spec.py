@@ -246,13 +246,8 @@ def filter_dynamics_cell(params: Params, data: DataSpec, method: str, seeds: tup
     settings = needs_filter_dynamics(method, method_settings(method, params.methods))
     if settings is None:
         return None
-    return Cell(
-        "dynamics",
-        data,
-        "",
-        seeds,
-        {"dynamics": dataclasses.asdict(settings), "anneal": bc_kalman.FILTER_ANNEAL},
-    )
+    model = {"dynamics": dataclasses.asdict(settings), "anneal": bc_kalman.FILTER_ANNEAL}
+    return Cell("dynamics", data, "", seeds, model, variant="kalman filter")
 
 
 OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator
