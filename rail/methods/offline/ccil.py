@@ -148,8 +148,17 @@ def dynamics_settings(options: Settings, env_id: str, where: str) -> DynamicsSet
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
+    return clone_on_labels(train, cfg, options, seeds=seeds, desc=desc)
+
+
+def clone_on_labels(
+    train: TrainingSet, cfg: PolicyConfig, options: Settings, *, seeds: list[int], desc: str, members: int = 1
+) -> Fitted:
+    """BC on CCIL's rows; with `members` > 1 every seed is an ensemble of that many policies on its rows."""
     obs, action, weights, extra = expert_and_labels(train, options, seeds=seeds, desc=desc)
-    fitted = clone_rows(train, obs, action, weights, cfg, seeds=seeds, desc=desc, weighting="sample")
+    fitted = clone_rows(
+        train, obs, action, weights, cfg, seeds=seeds, desc=desc, weighting="sample", members=members
+    )
     return Fitted(fitted.policy, fitted.log, counted_rows(weights), None, extra)
 
 

@@ -1,11 +1,11 @@
 """ccil-kalman with every seed's policy an ensemble: the mean action of `members` CCIL policies (issue 15).
 
 The spread of ccil-kalman's scores over seeds (41–98 at `raw` σ = 0.1) is the policies', not the filter's:
-one policy cloned from 7.6k expert rows is fragile in its own way off the demonstrations. Policies trained
-alike from other inits and minibatches err differently there, and their mean action errs less (a probe: the
-5 seeds' mean action scored 112 / 102 / 94 at σ = 0 / 0.05 / 0.1 on tuning episodes, its members 95 / 92 / 78
-on average; docs/kalman.md). Each member learns CCIL's rows exactly as `ccil` does; the estimator is
-ccil-kalman's, so a seed-paired difference to `ccil-kalman` is the ensemble's effect alone.
+one policy cloned from 7.6k expert rows is fragile in its own way off the demonstrations. The hope: policies
+trained alike from other inits and minibatches err differently there, and their mean action errs less (a
+probe of one such ensemble on tuning episodes scored 112 / 107 / 101 / 77). Each member learns CCIL's rows as
+`ccil` does; the estimator is ccil-kalman's process model with 32× (not 16×) process noise. Measured at 10
+seeds it is within noise of ccil-kalman at every σ (docs/kalman.md): a measured option, not a remedy.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 from rail.config import PolicyConfig, _check
 from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil, ccil_kalman
-from rail.methods.offline._clone import clone_rows
 
 DISCRIMINATOR = None
 
@@ -43,9 +42,5 @@ filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
-    obs, action, weights, extra = ccil.expert_and_labels(train, options.ccil, seeds=seeds, desc=desc)
-    fitted = clone_rows(
-        train, obs, action, weights, cfg, seeds=seeds, desc=desc, weighting="sample", members=options.members
-    )
-    fitted = Fitted(fitted.policy, fitted.log, ccil.counted_rows(weights), None, extra)
+    fitted = ccil.clone_on_labels(train, cfg, options.ccil, seeds=seeds, desc=desc, members=options.members)
     return bc_kalman.with_estimator(fitted, train, options.kalman, seeds=seeds, desc=desc)

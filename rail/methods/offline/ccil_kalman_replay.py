@@ -6,7 +6,8 @@ the filter: its recorded actions, its observations plus synthetic noise of a ran
 filter's estimate at every step labelled with the expert's action there. BC on D_E, CCIL's labels and these
 rows learns the action for the estimate the policy will be given, over a range of noise it is never told.
 The estimator is ccil-kalman's (the same process models and seeds): a seed-paired difference to
-`ccil-kalman` is the replayed rows' effect alone.
+`ccil-kalman` is the replayed rows' effect alone. Measured at 10 seeds it is worse (−10.6 ± 6.7 at `raw`
+σ = 0.1, seeds collapsing even at σ = 0; docs/kalman.md): a measured option, not a remedy.
 """
 
 from __future__ import annotations
