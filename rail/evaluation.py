@@ -1,13 +1,17 @@
-"""Evaluating stacked policies in the noisy env: every seed plays the same seeded episodes, acting with μ(s)."""
+"""Evaluating stacked policies in the noisy env: every seed plays the same seeded episodes, acting with μ(s).
+A demonstrator (a batch `Policy` of rail.data) plays the same episodes as one seed."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from rail.config import EvaluateConfig
+from rail.data.rollout import Policy
 from rail.envs import NoiseSpace, ObservationNoise, d4rl_score, episode_seed, make_env
 from rail.models.nets import GaussianPolicy
 from rail.models.numpy_nets import NumpyPolicy
@@ -26,7 +30,7 @@ class EstimatorSpec(Protocol):
 
 
 def evaluate_policy(
-    policy: GaussianPolicy,
+    policy: GaussianPolicy | Policy,
     env_id: str,
     *,
     sigma: float,
@@ -40,8 +44,7 @@ def evaluate_policy(
     """Episode returns (N seeds, episodes). Episode e starts from the same state and sees the same noise draws
     for every seed, method and σ (common random numbers), so differences come from the policies. With an
     `estimator`, the policies act on its estimate from the noisy observations and their own actions."""
-    act = NumpyPolicy(policy)
-    n = policy.n_seeds
+    act, n = _actor(policy)
     envs = [
         [
             ObservationNoise(make_env(env_id), sigma=sigma, space=space, obs_std=obs_std)
@@ -58,9 +61,12 @@ def evaluate_policy(
     alive = np.ones((n, episodes), dtype=bool)
     filtering = estimator.start() if estimator is not None else None
     seen = filtering.reset(obs) if filtering is not None else obs
-    with tqdm(total=n * episodes, desc=desc, unit="ep", leave=False, mininterval=2.0) as bar:
+    t = 0
+    bar = tqdm(total=n * episodes, desc=desc, unit="ep", leave=False, mininterval=2.0)
+    with bar, torch.random.fork_rng(devices=[]):  # a demonstrator samples with torch: seeded, kept local
+        torch.manual_seed(episode_seed(seed, "evaluate/actions", 0))
         while alive.any():
-            actions = np.clip(act(seen), low, high)
+            actions = np.clip(act(seen, t), low, high)
             for k, e in zip(*np.nonzero(alive), strict=True):
                 obs[k, e], reward, terminated, truncated, _ = envs[k][e].step(actions[k, e])
                 returns[k, e] += reward
@@ -69,11 +75,25 @@ def evaluate_policy(
                     bar.update(1)
             if filtering is not None:
                 seen = filtering.step(actions, obs, alive)
+            t += 1
     return returns
 
 
+def _actor(policy: GaussianPolicy | Policy) -> tuple[Callable[[np.ndarray, int], np.ndarray], int]:
+    """(act(observations (seeds, episodes, obs), step) -> actions, seeds); a demonstrator is one seed."""
+    if isinstance(policy, GaussianPolicy):
+        mean_action = NumpyPolicy(policy)
+        return lambda obs, t: mean_action(obs), policy.n_seeds
+
+    def act(obs: np.ndarray, t: int) -> np.ndarray:
+        flat = obs.reshape(-1, obs.shape[-1])
+        return policy(flat, np.full(len(flat), t)).reshape(*obs.shape[:-1], -1)
+
+    return act, 1
+
+
 def evaluate_protocol(
-    policy: GaussianPolicy,
+    policy: GaussianPolicy | Policy,
     env_id: str,
     cfg: EvaluateConfig,
     obs_std: np.ndarray,

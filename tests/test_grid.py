@@ -63,15 +63,15 @@ def test_cells_are_keyed_by_their_resolved_configuration() -> None:
     keys = [c.key for c in cells]
     assert len(set(keys)) == len(keys)
     # 2 methods x 2 blocks, the coverage set x 2 blocks; rail's discriminator x 2 blocks + the size cell;
-    # t-SNE; 4 online methods x 2 blocks x 2 noise spaces
-    kinds = ("offline", "discriminator", "tsne", "online")
-    assert [sum(c.kind == k for c in cells) for k in kinds] == [6, 3, 1, 16]
+    # t-SNE; 4 online methods x 2 blocks x 2 noise spaces; the demonstrator
+    kinds = ("offline", "discriminator", "tsne", "online", "demonstrator")
+    assert [sum(c.kind == k for c in cells) for k in kinds] == [6, 3, 1, 16, 1]
     assert paper_cells(paper, params)[0].key == cells[0].key  # stable
     changed = dataclasses.replace(params, policy=dataclasses.replace(params.policy, lr=1e-3))
     moved = {c.key for c in paper_cells(paper, changed)}
     # a policy setting moves the offline cells and the online ones (they start from rail's policy)
     assert {c.key for c in cells if c.kind in ("offline", "online")}.isdisjoint(moved)
-    assert {c.key for c in cells if c.kind in ("discriminator", "tsne")} <= moved  # ... and nothing else
+    assert {c.key for c in cells if c.kind in ("discriminator", "tsne", "demonstrator")} <= moved  # no other
     # the executor, threads and machine enter no key: keys are pure functions of the configuration
     full = dataclasses.replace(paper.coverage, sets={"all": ["medium-expert", "random"]})
     with_full = paper_cells(dataclasses.replace(paper, coverage=full), params)
@@ -94,11 +94,11 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
     store = ResultStore(Path(paper.results))
     first = run_grid(paper, params, LocalExecutor(), log=lambda _: None)
-    assert len(first.missing) == len(first.cells) == 26
+    assert len(first.missing) == len(first.cells) == 27
     files = {c.key: store.path(c).read_bytes() for c in first.cells}
     lost = next(c for c in first.cells if c.kind == "offline" and c.method == "rail")
     store.path(lost).unlink()  # as if the grid had stopped before this cell
-    assert "25 / 26 cells done" in plan_text(plan(paper, params, store), params, store, workers=2)
+    assert "26 / 27 cells done" in plan_text(plan(paper, params, store), params, store, workers=2)
     lines: list[str] = []
     second = run_grid(paper, params, LocalExecutor(), log=lines.append)
     assert [c.key for c in second.missing] == [lost.key]
@@ -109,7 +109,14 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     assert store.path(lost).read_bytes() == files[lost.key]  # the same bytes again, on one machine
     assert not run_grid(paper, params, LocalExecutor(), log=lambda _: None).missing
     costs = store.costs()
-    assert {c["task"] for c in costs} == {"prepare", "discriminate", "offline", "tsne", "online"}
+    assert {c["task"] for c in costs} == {
+        "prepare",
+        "discriminate",
+        "offline",
+        "tsne",
+        "online",
+        "demonstrator",
+    }
     assert all("seconds" not in json.loads(b)["result"] for b in files.values())  # timings stay out
 
     reports = tmp_path / "reports"
@@ -124,6 +131,8 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
         len(cell["per_seed"]) == 4 and cell["score"]["low"] <= cell["score"]["mean"] <= cell["score"]["high"]
     )
     assert "delta_to_bc-expert" in cell
+    expert = metrics["raw"]["Hopper-v5"]["demonstrator"]["sigma=0.0"]["score"]  # one episode: a point
+    assert expert["low"] == expert["mean"] == expert["high"] and "| demonstrator |" in text
     online_metrics = json.loads((tmp_path / "metrics" / "online.json").read_text())
     assert set(online_metrics) == {"raw", "std"}
     online = online_metrics["raw"]["Hopper-v5"]
@@ -184,11 +193,12 @@ def test_a_failing_cell_stops_neither_the_grid_nor_loses_what_finished(
         online=dataclasses.replace(PaperConfig().online, methods=[]),
     )
     lines: list[str] = []
-    with pytest.raises(RailError, match=r"(?s)1 of 5 tasks failed.*rail-filter.*lower it"):
+    with pytest.raises(RailError, match=r"(?s)1 of 6 tasks failed.*rail-filter.*lower it"):
         run_grid(paper, params, LocalExecutor(), log=lines.append)
     store = ResultStore(Path(paper.results))
     done = {c.method or c.kind for c in paper_cells(paper, params) if store.has(c)}
-    assert done == {"bc-expert", "rail", "tsne"}  # everything but the failed cell (rail: its discriminator)
+    # every cell but the failed one (rail: its discriminator)
+    assert done == {"bc-expert", "rail", "tsne", "demonstrator"}
     assert any("offline Hopper-v5 rail-filter seeds 0-0 failed" in line for line in lines)
 
 

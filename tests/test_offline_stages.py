@@ -8,12 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Params, PolicyConfig
 from rail.data.dataset import Transitions, describe, write_dataset
 from rail.data.rollout import rollout, uniform_policy
 from rail.errors import RailError
 from rail.methods.bc import BCSettings, train_bc
+from rail.models.numpy_nets import NumpyPolicy
 from rail.stages.density import run_density
 from rail.stages.discriminator import run_discriminator
 from rail.stages.policy import run_policy
@@ -121,6 +123,37 @@ def test_evaluation_gives_every_seed_the_same_episodes() -> None:
     assert not np.array_equal(returns[0], returns[2])
     np.testing.assert_array_equal(returns, evaluate_policy(policy, "Hopper-v5", sigma=0.1, **kw))
     assert not np.array_equal(returns, evaluate_policy(policy, "Hopper-v5", sigma=0.0, **kw))
+
+
+def test_a_demonstrator_plays_the_same_episodes_as_one_seed_with_its_steps_and_seeded_sampling() -> None:
+    """A batch Policy of rail.data (what a zoo or SAC expert is) is evaluated like a one-seed stack: it sees
+    each episode's step count, and its sampled actions (SB3 samples with torch) are seeded per call."""
+    from rail.evaluation import evaluate_policy
+
+    policy = small_policy(11, 3, 16, [5])
+    kw = dict(space="raw", obs_std=np.ones(11), episodes=2, seed=0, sigma=0.05)
+    mean_action = NumpyPolicy(policy)
+    seen_steps: list[np.ndarray] = []
+
+    def demonstrator(obs: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        seen_steps.append(steps)
+        return mean_action(obs[None])[0]
+
+    np.testing.assert_array_equal(
+        evaluate_policy(demonstrator, "Hopper-v5", **kw), evaluate_policy(policy, "Hopper-v5", **kw)
+    )
+    assert [s.tolist() for s in seen_steps[:3]] == [[0, 0], [1, 1], [2, 2]]
+
+    def sampling(obs: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        return mean_action(obs[None])[0] + 0.3 * torch.randn(len(obs), 3).numpy()
+
+    torch.manual_seed(123)
+    first = evaluate_policy(sampling, "Hopper-v5", **kw)
+    after = torch.rand(1)
+    np.testing.assert_array_equal(first, evaluate_policy(sampling, "Hopper-v5", **kw))
+    torch.manual_seed(123)
+    assert torch.rand(1) == after  # the caller's torch stream is left as it was
+    assert not np.array_equal(first, evaluate_policy(demonstrator, "Hopper-v5", **kw))  # it did sample
 
 
 def test_bfloat16_training_follows_float32_closely() -> None:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from rail.data.dataset import read_dataset
+from rail.data.demonstrator import expert_demonstrator
+from rail.errors import RailError
 from rail.stages.demos import run_demos
 from tests.conftest import tiny_demos
 
@@ -47,3 +51,25 @@ def test_train_source_is_reproducible(tmp_path: Path) -> None:
     x, _ = read_dataset(tmp_path / "a" / "Hopper-v5", "medium")
     y, _ = read_dataset(tmp_path / "b" / "Hopper-v5", "medium")
     np.testing.assert_array_equal(x.action, y.action)
+
+
+def test_the_trained_expert_that_recorded_d_e_is_loaded_again(tmp_path: Path) -> None:
+    cfg = tiny_demos(source="train", deterministic=True, supplementary_transitions={"medium": 100})
+    run_demos(cfg, "Hopper-v5", tmp_path)
+    folder = tmp_path / "Hopper-v5"
+    expert, _ = read_dataset(folder, "expert")
+    policy = expert_demonstrator(cfg, folder, "Hopper-v5")
+    np.testing.assert_allclose(policy(expert.obs, expert.step), expert.action, atol=1e-5)
+    info = folder / "expert.json"
+    record = json.loads(info.read_text())
+    record["source"]["kind"] = "d4rl"  # as if D_E had been imported
+    info.write_text(json.dumps(record))
+    with pytest.raises(
+        RailError, match=r"expert.json: field 'source.kind': 'd4rl' demonstrations have no agent"
+    ):
+        expert_demonstrator(cfg, folder, "Hopper-v5")
+    (folder / "sac_checkpoints.pt").unlink()
+    record["source"]["kind"] = "train"
+    info.write_text(json.dumps(record))
+    with pytest.raises(RailError, match=r"sac_checkpoints.pt: not found .*rebuild the demos"):
+        expert_demonstrator(cfg, folder, "Hopper-v5")

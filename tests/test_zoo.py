@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -9,6 +10,8 @@ import numpy as np
 import pytest
 
 from rail.config import ZooConfig
+from rail.data.dataset import read_dataset
+from rail.data.demonstrator import expert_demonstrator
 from rail.data.rollout import rollout
 from rail.data.zoo import choose_roles, find_agents, load_agent
 from rail.envs import d4rl_score
@@ -53,6 +56,22 @@ def test_zoo_source_writes_every_tier(agents_dir: Path, tmp_path: Path) -> None:
     assert summary["roles"]["expert"] == "tqc" and summary["roles"]["medium"] != "tqc"
     for tier in tiers:
         assert (tmp_path / "Hopper-v5" / f"{tier}.parquet").is_file()
+
+
+def test_the_zoo_expert_that_recorded_d_e_is_loaded_again(agents_dir: Path, tmp_path: Path) -> None:
+    zoo = ZooConfig(agents_dir=str(agents_dir), probe_episodes=1, expert="tqc")
+    cfg = tiny_demos(source="zoo", deterministic=True, zoo=zoo, supplementary_transitions={"medium": 100})
+    run_demos(cfg, "Hopper-v5", tmp_path)
+    folder = tmp_path / "Hopper-v5"
+    expert, _ = read_dataset(folder, "expert")
+    policy = expert_demonstrator(cfg, folder, "Hopper-v5")  # TQC with its time feature: it needs the steps
+    np.testing.assert_allclose(policy(expert.obs, expert.step), expert.action, atol=1e-5)
+    info = folder / "expert.json"
+    record = json.loads(info.read_text())
+    record["source"]["sha256"] = "0" * 64
+    info.write_text(json.dumps(record))
+    with pytest.raises(RailError, match=r"field 'source.sha256': .* is not the agent that recorded D_E"):
+        expert_demonstrator(cfg, folder, "Hopper-v5")
 
 
 def test_wrong_agents_folders(tmp_path: Path, agents_dir: Path) -> None:

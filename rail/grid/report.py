@@ -23,6 +23,7 @@ from rail.grid.spec import (
     PaperConfig,
     coverage_data,
     data_spec,
+    demonstrator_cell,
     discriminator_cell,
     offline_cell,
     online_cell,
@@ -61,6 +62,21 @@ class Grid:
                         zip(block, per_seed.tolist(), strict=True)
                     )
         return out
+
+    def demonstrator(self, data: DataSpec) -> dict[str, dict[float, Scores]]:
+        """space -> σ -> episode -> score of the agent that recorded D_E (one agent: its episodes are the
+        samples of its CI)."""
+        cell = demonstrator_cell(self.params, data)
+        result = self.store.load(cell) if cell is not None else None
+        if result is None:
+            return {}
+        return {
+            space: {
+                float(key.split("=")[1]): dict(enumerate(np.asarray(cell["scores"])[0].tolist()))
+                for key, cell in by_sigma.items()
+            }
+            for space, by_sigma in result["evaluation"].items()
+        }
 
 
 def online_runs(
@@ -156,12 +172,13 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
     paper, n = grid.paper, len(grid.paper.seeds)
     methods, ref = paper.methods, paper.reference
     paper_cols = list(dict.fromkeys(c for by_env in OFFLINE.values() for c in by_env))  # all its columns
-    header = ["env", "σ", *methods, *(f"{c} (paper)" for c in paper_cols)]
-    rows, delta_rows, far = [], [], []
+    header = ["env", "σ", *methods, "demonstrator", *(f"{c} (paper)" for c in paper_cols)]
+    rows, delta_rows, far, below = [], [], [], []
     by_env: dict[str, dict[str, dict[float, Scores]]] = {}
     for env_id in paper.envs:
         data = data_spec(grid.params, env_id)
         by_env[env_id] = {m: grid.scores(data, m).get(space, {}) for m in methods}
+        expert = grid.demonstrator(data).get(space, {})
         sigmas = sorted({s for per in by_env[env_id].values() for s in per}) or list(
             grid.params.evaluate.sigmas
         )
@@ -169,8 +186,19 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
             row = {m: by_env[env_id][m].get(sigma, {}) for m in methods}
             top = best_method(row)
             cells = [_cell_text(row[m], n, m == top) for m in methods]
+            cells.append(_cell_text(expert.get(sigma), 0, False))
             reported = OFFLINE.get(env_id, {})
             i = SIGMAS.index(sigma) if sigma in SIGMAS else None
+            if expert.get(sigma):
+                ci = stats.mean_ci(_values(expert[sigma]))
+                metrics.setdefault(env_id, {}).setdefault("demonstrator", {})[f"sigma={sigma}"] = {
+                    "score": _interval_json(ci)
+                }
+                best_reported = (
+                    max((reported[c][i] for c in reported), default=None) if i is not None else None
+                )
+                if sigma > 0 and best_reported is not None and best_reported - ci.mean > FAR_FROM_PAPER:
+                    below.append(f"{env_id} σ={sigma:g} {ci.mean:.1f} (paper up to {best_reported:.1f})")
             cells += [f"{reported[c][i]:.1f}" if c in reported and i is not None else "—" for c in paper_cols]
             rows.append([env_id, f"{sigma:g}", *cells])
             deltas = []
@@ -198,12 +226,20 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                         far.append(f"{env_id} σ={sigma:g} {m} {ci.mean:.1f} vs {reported[col][i]:.1f}")
     text = (
         f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
-        f"seed-paired difference's CI above 0 (only in a row where every method has a result). Paper: mean of "
-        f"10 runs.\n\n" + markdown_table(header, rows)
+        f"seed-paired difference's CI above 0 (only in a row where every method has a result). Demonstrator: "
+        f"the agent that recorded D_E, on the same episodes and noise draws (its CI over its "
+        f"{grid.params.evaluate.episodes} episodes). Paper: mean of 10 runs.\n\n"
+        + markdown_table(header, rows)
     )
     if far:
         text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper: " + "; ".join(far) + ".\n"
         text += "".join(f"- {cause}\n" for cause in far_causes(grid, far))
+    if below:
+        text += (
+            f"\nThe demonstrator itself, under this noise, scores more than {FAR_FROM_PAPER:g} points below the "
+            "paper's best method: " + "; ".join(below) + ". A policy cloned from its demonstrations would "
+            "have to be far more robust to the noise than the agent that made them.\n"
+        )
     text += (
         f"\nSeed-paired difference to {ref} [95% CI]; * = the CI excludes 0 (a real difference), "
         "no * = not distinguishable from noise at these seeds:\n\n"

@@ -2,7 +2,8 @@
 executor (in-process or Ray), and stores each result as it arrives. Only the driver writes files.
 
 Tasks: `prepare` (an env's demos + density, once per data set), `discriminate` (a method's discriminator on
-a seed block, shared by every method weighted by it), then the cells: `offline` (train + evaluate), `tsne`.
+a seed block, shared by every method weighted by it), then the cells: `offline` (train + evaluate), `tsne`,
+`demonstrator` (the expert agent under the protocol).
 """
 
 from __future__ import annotations
@@ -35,7 +36,9 @@ from rail.methods.offline import needs_discriminator
 
 @dataclass(frozen=True)
 class Task:
-    name: str  # prepare | discriminate | offline | online | tsne: the function of rail.grid.tasks it runs
+    name: (
+        str  # prepare | discriminate | offline | online | tsne | demonstrator: a function of rail.grid.tasks
+    )
     data: DataSpec
     cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
     deps: tuple[str | None, ...] = ()  # keys of the tasks whose values it takes, in its function's order
@@ -196,6 +199,7 @@ GUESS_UPDATES_PER_S = {"policy": 430.0, "discriminator": 500.0}
 GUESS_SECONDS = {
     "prepare": 300.0,
     "tsne": 30.0,
+    "demonstrator": 120.0,
     "evaluate_per_seed": 6.0,
     "online_per_seed": 30.0,
     "dynamics_per_seed": 120.0,

@@ -25,7 +25,7 @@ from rail.config import (
 from rail.errors import RailError
 from rail.methods.online import method_settings as online_settings
 
-CellKind = Literal["offline", "discriminator", "dynamics", "tsne", "online"]
+CellKind = Literal["offline", "discriminator", "dynamics", "tsne", "online", "demonstrator"]
 
 
 @dataclass(frozen=True)
@@ -274,6 +274,15 @@ def online_variant(sigma: float, space: str) -> str:
     return f"σ={sigma:g} {space}"
 
 
+def demonstrator_cell(params: Params, data: DataSpec) -> Cell | None:
+    """The expert agent that recorded D_E, under the evaluation protocol; None where D_E was imported."""
+    from rail.data.sources import resolve_plan
+
+    if resolve_plan(data.demos, data.env_id)[0]["expert"] not in ("zoo", "train"):
+        return None
+    return Cell("demonstrator", data, "", (), {"evaluate": dataclasses.asdict(params.evaluate)})
+
+
 def tsne_cell(paper: PaperConfig, data: DataSpec) -> Cell:
     return Cell("tsne", data, "", (), {"tsne": dataclasses.asdict(paper.tsne)})
 
@@ -295,6 +304,7 @@ def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
         main = data_spec(params, env_id)
         cells += [offline_cell(params, main, m, b) for m in paper.methods for b in blocks]
         cells += [discriminator_cell(params, main, m, b) for m in discriminators for b in blocks]
+        cells += [c for c in [demonstrator_cell(params, main)] if c is not None]
     for env_id in paper.envs:
         main = data_spec(params, env_id)
         cells += [

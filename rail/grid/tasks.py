@@ -235,6 +235,17 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
     return Output({"runs": runs}, timing={"update_seconds": update_seconds})
 
 
+def demonstrator(cell: Any, prepared: Timed) -> Output:
+    """The agent that recorded D_E, evaluated under the protocol (one policy: its episodes are the samples)."""
+    from rail.data.demonstrator import expert_demonstrator
+
+    train = prepared.value.carry
+    policy = expert_demonstrator(cell.data.demos, Path(train.data.folder), cell.data.env_id)
+    cfg = _group("evaluate", cell)
+    results = evaluate_protocol(policy, cell.data.env_id, cfg, train.density.obs_std, desc=cell.label)
+    return Output({"evaluation": results})
+
+
 def tsne(cell: Any, prepared: Timed) -> Output:
     """A 2-D t-SNE of a seeded subsample of expert and supplementary states (z-scored)."""
     from sklearn.manifold import TSNE
