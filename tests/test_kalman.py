@@ -19,11 +19,13 @@ from rail.models.dynamics import DynamicsModel
 from rail.models.kalman import (
     KalmanEstimator,
     KalmanSpec,
+    Simulator,
     Structure,
     dynamics_process,
     kinematic_pairs,
     load_kalman,
     save_kalman,
+    simulator_process,
 )
 from tests.conftest import small_policy
 
@@ -118,6 +120,48 @@ def test_an_observation_of_another_layout_is_refused() -> None:
     env.reset(seed=0)
     with pytest.raises(RailError, match=r"Reacher-v5.*layout the Kalman estimator needs"):
         kinematic_pairs(env)
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Ant-v5"])  # Ant: 2 unobserved positions, a quaternion
+def test_the_simulator_steps_exactly_from_the_state_an_observation_encodes(env_id: str) -> None:
+    from rail.envs import make_env
+
+    env = make_env(env_id)  # the project's Ant: 27 dims, no contact forces
+    obs, _ = env.reset(seed=0)
+    sim, rng = Simulator(env_id), np.random.default_rng(0)
+    for _ in range(30):
+        action = rng.uniform(-0.5, 0.5, env.action_space.shape)
+        predicted = sim.next_obs(obs, action)
+        obs, *_ = env.step(action)
+        np.testing.assert_allclose(predicted, obs, rtol=0, atol=1e-9)  # unclipped: the step itself
+
+
+def test_the_simulators_jacobian_is_its_own_difference_quotient() -> None:
+    """Δ = x' − x on the predicted dims: the Jacobian holds ∂x'/∂x − I there, and 0 in the directions that
+    are not state (Hopper has none, so every column is checked)."""
+    env = gym.make("Hopper-v5")
+    x, _ = env.reset(seed=0)
+    x, a = x[None, None], np.full((1, 1, 3), 0.2)
+    dims = np.arange(5, 11)
+    process = simulator_process("Hopper-v5", dims, n_seeds=1)
+    delta, jac = process(x, a)
+    for j in range(11):
+        moved = x.copy()
+        moved[..., j] += 1e-5
+        np.testing.assert_allclose((process(moved, a)[0] - delta)[0, 0] / 1e-5, jac[0, 0, :, j], atol=2e-3)
+    with pytest.raises(RailError, match="2 seeds, it was built for 1"):
+        process(np.repeat(x, 2, 0), np.repeat(a, 2, 0))
+
+
+def test_a_simulator_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:
+    spec = KalmanSpec(spring_structure(2), None, min_rate=0.05, q_scale=0.3, simulator="Hopper-v5")
+    path = tmp_path / "estimator.pt"
+    save_kalman(path, spec)
+    back = load_kalman(path, obs_dim=2, act_dim=1, seeds=[3, 4])
+    assert back.dynamics is None and back.simulator == "Hopper-v5" and back.q_scale == 0.3
+    np.testing.assert_array_equal(back.structure.q_learned, spec.structure.q_learned)
+    with pytest.raises(RailError, match="simulator estimator for 2 observation dims and 2 seeds"):
+        load_kalman(path, obs_dim=2, act_dim=1, seeds=[3])
 
 
 def tiny_dynamics(seeds: list[int]) -> DynamicsModel:
@@ -227,6 +271,7 @@ def fit_ccil_kalman(name: str, **changes: Any) -> tuple[Any, Any, Any]:
     cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
     tiny = dataclasses.asdict(tiny_dynamics())
     own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}, **changes}
+    own = {k: v for k, v in own.items() if v is not None}  # a `None` change drops a group the method lacks
     options = method_settings(name, {name: own})
     return fit(name, train, cfg, seeds=[0, 1], options=options, desc=name), train, options
 
@@ -243,6 +288,26 @@ def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
     assert fitted.extra["labels"] == plain.extra["labels"]  # CCIL's own measurements kept
     assert fitted.estimator.structure.q_learned.shape == (2, 6)
     assert len(fitted.extra["kalman"]["model_error"]) == 2
+
+
+def test_ccil_kalman_sim_is_ccils_policy_on_the_simulators_estimator() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import ccil, needs_filter_dynamics
+
+    fitted, train, options = fit_ccil_kalman("ccil-kalman-sim", kalman=None)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    plain = ccil.fit(train, cfg, seeds=[0, 1], weighting="sample", options=options.ccil, desc="ccil")
+    for name, value in plain.policy.state_dict().items():
+        torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
+    spec = fitted.estimator
+    assert (
+        spec.dynamics is None
+        and spec.simulator == "Hopper-v5"
+        and spec.q_scale == options.process_noise_scale
+    )
+    q = spec.structure.q_learned  # the simulator's error on the held-out rows, the same for both seeds
+    assert q.shape == (2, 6) and (q > 0).all() and (q[0] == q[1]).all()
+    assert needs_filter_dynamics("ccil-kalman-sim", options) is None  # no process model to train
 
 
 def test_data_of_other_dims_than_the_env_is_refused() -> None:

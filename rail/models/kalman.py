@@ -1,5 +1,5 @@
 """A state estimator for noisy observations: an extended Kalman filter whose process model is the robot's
-kinematics where they are exact and a learned dynamics model elsewhere (issue 15).
+kinematics where they are exact and a learned dynamics model elsewhere, or the robot's simulator (issue 15).
 
 The state is the observation vector x. Each step, with the action a the policy took:
 - the learned dims (velocities, and any position without a velocity) move by the model: x'_m = x_m + Δ̂(x, a);
@@ -26,7 +26,7 @@ from rail.data.offline import OfflineData
 from rail.envs import make_env
 from rail.errors import RailError
 from rail.models.dynamics import EPS, DynamicsModel
-from rail.models.nets import read_model, save_model
+from rail.models.nets import read_model, save_model, write_payload
 
 ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
 
@@ -125,11 +125,10 @@ class KalmanEstimator:
         self.noise = np.where(usable, (1 - rate) * self.noise + rate * sample, self.noise)
 
 
-def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(obs index of each position, obs index of its velocity) of a MuJoCo env whose observation starts with
-    qpos[skip:] then qvel (possibly clipped): every slide and hinge joint, and a free joint's translation (its
-    velocity is in the world frame; its quaternion is not a position the rule applies to). Checked on the
-    env's current state, else a RailError."""
+def observed_positions(env: Any) -> int:
+    """How many leading qpos entries the observation leaves out (the root's x, or x and y), for a MuJoCo env
+    whose observation starts with qpos[skip:] then qvel (possibly clipped). Checked on the env's current
+    state, else a RailError."""
     base = env.unwrapped
     model, data = base.model, base.data
     obs = base._get_obs()  # what the policy sees, checked against the simulator's own arrays
@@ -141,9 +140,18 @@ def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
         raise RailError(
             f"{env.spec.id}: its observation is not (qpos[k:], qvel, ...), the layout the Kalman estimator needs"
         )
+    return skips[0]
+
+
+def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(obs index of each position, obs index of its velocity): every slide and hinge joint, and a free joint's
+    translation (its velocity is in the world frame; its quaternion is not a position the rule applies to)."""
+    skip = observed_positions(env)
+    model = env.unwrapped.model
+    n_pos = model.nq - skip
     joint = mujoco.mjtJoint
     width = {int(joint.mjJNT_FREE): 3, int(joint.mjJNT_SLIDE): 1, int(joint.mjJNT_HINGE): 1}
-    skip, pos, vel = skips[0], [], []
+    pos, vel = [], []
     for j in range(model.njnt):
         q, v = model.jnt_qposadr[j], model.jnt_dofadr[j]
         for i in range(width.get(int(model.jnt_type[j]), 0)):
@@ -179,13 +187,77 @@ def dynamics_process(model: DynamicsModel, dims: np.ndarray) -> Process:
     return process
 
 
+SIMULATOR_STEP = 1e-4  # the forward-difference step of the simulator's Jacobian, in observation units
+
+
+class Simulator:
+    """An env's own MuJoCo model (the robot's model, as its MJCF would give it on a real robot), stepped from
+    the state an observation encodes. The positions the observation leaves out (the root's x, y) are set to
+    0: on flat ground the dynamics do not depend on them."""
+
+    def __init__(self, env_id: str) -> None:
+        env = make_env(env_id)
+        env.reset(seed=0)
+        self.env_id, self.skip, self.base = env_id, observed_positions(env), env.unwrapped
+        model = self.base.model
+        self.n_pos = model.nq - self.skip
+        self.n_state = self.n_pos + model.nv  # observed dims past these (contact forces) are outputs
+
+    def next_obs(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
+        model, data = self.base.model, self.base.data
+        mujoco.mj_resetData(model, data)  # no warm start carried between calls: a function of (x, a) alone
+        data.qpos[self.skip :], data.qvel[:] = x[: self.n_pos], x[self.n_pos : self.n_state]
+        mujoco.mj_normalizeQuat(model, data.qpos)
+        data.ctrl[:] = a
+        mujoco.mj_step(model, data, nstep=self.base.frame_skip)
+        mujoco.mj_rnePostConstraint(model, data)  # as the env's own step does (contact forces)
+        return self.base._get_obs()
+
+
+def simulator_process(env_id: str, dims: np.ndarray, n_seeds: int) -> Process:
+    """The simulator as the process model of `n_seeds` policies: Δ of `dims` over one env step and its
+    Jacobian in the observation by forward differences."""
+    sim, eye = Simulator(env_id), np.eye(len(dims))
+
+    def process(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if x.shape[0] != n_seeds:
+            raise RailError(f"{env_id} simulator estimator: {x.shape[0]} seeds, it was built for {n_seeds}")
+        delta, jac = np.zeros((*x.shape[:2], len(dims))), np.zeros((*x.shape[:2], len(dims), x.shape[-1]))
+        for k, e in np.ndindex(*x.shape[:2]):
+            now = sim.next_obs(x[k, e], a[k, e])[dims]
+            delta[k, e] = now - x[k, e, dims]
+            for j in range(sim.n_state):
+                moved = x[k, e].copy()
+                moved[j] += SIMULATOR_STEP
+                jac[k, e, :, j] = (sim.next_obs(moved, a[k, e])[dims] - now) / SIMULATOR_STEP
+            jac[k, e][:, dims] -= eye  # Δ = x' − x on the dims it predicts
+        return delta, jac
+
+    return process
+
+
+def _simulator_error(env_id: str, data: OfflineData, rows: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """(len(dims),) mean squared error of the simulator's Δ on the transitions in `rows`."""
+    sim, idx = Simulator(env_id), np.flatnonzero(rows)
+    obs, action = data.obs.astype(np.float64), data.action.astype(np.float64)
+    predicted = np.array([sim.next_obs(obs[i], action[i])[dims] for i in idx])
+    return ((data.next_obs[idx][:, dims] - predicted) ** 2).mean(0) if len(idx) else np.zeros(len(dims))
+
+
 def fit_kalman(
-    data: OfflineData, train: np.ndarray, model: DynamicsModel, *, min_rate: float, q_scale: float = 1.0
+    data: OfflineData,
+    train: np.ndarray,
+    model: DynamicsModel | None,
+    *,
+    min_rate: float,
+    q_scale: float = 1.0,
+    n_seeds: int = 1,
 ) -> KalmanSpec:
-    """The estimator of `data`'s env with `model` as its process model. What it needs besides, from clean
-    transitions: the kinematic pairs and their clips, each dim's error per step (the trapezoid rule's on the
-    `train` rows, the model's on the others, which it did not learn from) and the episodes' start
-    distribution (on `train`)."""
+    """The estimator of `data`'s env with `model` as its process model, or with the env's simulator when
+    `model` is None (for `n_seeds` policies). What it needs besides, from clean transitions: the kinematic
+    pairs and their clips, each dim's error per step (the trapezoid rule's on the `train` rows, the process
+    model's on the others, which a learned model did not learn from) and the episodes' start distribution
+    (on `train`)."""
     env = make_env(data.env_id)
     env.reset(seed=0)
     if data.obs.shape[1] != env.observation_space.shape[0]:
@@ -213,11 +285,15 @@ def fit_kalman(
         q_kin=q_kin,
         q_kin_clipped=np.where(clipped.any(0), _masked_mean(residual**2, clipped), q_kin),
         v_clip=v_clip,
-        q_learned=_model_error(model, data, ~train, learned),
+        q_learned=(
+            np.tile(_simulator_error(data.env_id, data, ~train, learned), (n_seeds, 1))
+            if model is None
+            else _model_error(model, data, ~train, learned)
+        ),
         prior_mean=first.mean(0),
         prior_var=first.var(0),
     )
-    return KalmanSpec(structure, model, min_rate, q_scale)
+    return KalmanSpec(structure, model, min_rate, q_scale, simulator=data.env_id if model is None else "")
 
 
 def _starts(data: OfflineData, rows: np.ndarray) -> np.ndarray:
@@ -249,12 +325,18 @@ class KalmanSpec:
     """A fitted estimator: what starts a filter for every episode of an evaluation."""
 
     structure: Structure
-    dynamics: DynamicsModel  # one model per seed: seed k's policy acts on seed k's estimates
+    dynamics: DynamicsModel | None  # one model per seed: seed k's policy acts on seed k's estimates
     min_rate: float = 0.01
     q_scale: float = 1.0
+    simulator: str = ""  # the env whose MuJoCo model is the process model, where `dynamics` is None
 
     def start(self) -> KalmanEstimator:
-        process = dynamics_process(self.dynamics, self.structure.learned)
+        learned = self.structure.learned
+        process = (
+            dynamics_process(self.dynamics, learned)
+            if self.dynamics is not None
+            else simulator_process(self.simulator, learned, len(self.structure.q_learned))
+        )
         return KalmanEstimator(self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale)
 
 
@@ -262,18 +344,34 @@ def save_kalman(path: Path, spec: KalmanSpec) -> None:
     fields = {
         f.name: np.asarray(getattr(spec.structure, f.name)).tolist() for f in dataclasses.fields(Structure)
     }
-    save_model(path, spec.dynamics, {"structure": fields, "min_rate": spec.min_rate, "q_scale": spec.q_scale})
+    extra = {"structure": fields, "min_rate": spec.min_rate, "q_scale": spec.q_scale}
+    if spec.dynamics is not None:
+        save_model(path, spec.dynamics, extra)
+    else:  # the simulator is rebuilt from its env
+        write_payload(
+            path,
+            {"class": "Simulator", "kwargs": {}, "state": {}, "extra": extra | {"simulator": spec.simulator}},
+        )
 
 
 def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> KalmanSpec:
     """A saved estimator, which must fit the data (dims) and the policies it serves (one model per seed)."""
     payload = read_model(path)
-    if payload["class"] != "DynamicsModel" or "structure" not in payload["extra"]:
+    if payload["class"] not in ("DynamicsModel", "Simulator") or "structure" not in payload["extra"]:
         raise RailError(f"{path}: not a Kalman estimator file (rerun `dvc repro`)")
-    model = DynamicsModel(**payload["kwargs"])
-    model.check_dims(obs_dim, act_dim, seeds, str(path))
-    model.load_state_dict(payload["state"])
     extra = payload["extra"]
     structure = Structure(**{k: (v if k == "dt" else np.asarray(v)) for k, v in extra["structure"].items()})
+    model = None
+    if payload["class"] == "DynamicsModel":
+        model = DynamicsModel(**payload["kwargs"])
+        model.check_dims(obs_dim, act_dim, seeds, str(path))
+        model.load_state_dict(payload["state"])
+    elif (len(structure.prior_mean), len(structure.q_learned)) != (obs_dim, len(seeds)):
+        raise RailError(
+            f"{path}: a simulator estimator for {len(structure.prior_mean)} observation dims and "
+            f"{len(structure.q_learned)} seeds, the policy has {obs_dim} and {len(seeds)} (rerun `dvc repro`)"
+        )
     # a file from before the process-noise scale has none: 1
-    return KalmanSpec(structure, model, extra["min_rate"], extra.get("q_scale", 1.0))
+    return KalmanSpec(
+        structure, model, extra["min_rate"], extra.get("q_scale", 1.0), extra.get("simulator", "")
+    )

@@ -129,12 +129,19 @@ class Discriminator(nn.Module):
 
 def save_model(path: Path, model: nn.Module, extra: dict[str, Any] | None = None) -> None:
     """A network that keeps its constructor arguments in `kwargs` (these, and the dynamics model)."""
-    payload = {
-        "class": type(model).__name__,
-        "kwargs": model.kwargs,
-        "state": model.state_dict(),
-        "extra": extra or {},
-    }
+    write_payload(
+        path,
+        {
+            "class": type(model).__name__,
+            "kwargs": model.kwargs,
+            "state": model.state_dict(),
+            "extra": extra or {},
+        },
+    )
+
+
+def write_payload(path: Path, payload: dict[str, Any]) -> None:
+    """What `read_model` reads: {"class", "kwargs", "state", "extra"}."""
     # through a file object: torch names the zip's root folder after a path's stem, and the temporary
     # file's random name would make every save of the same model different bytes
     with atomic_path(path) as tmp, tmp.open("wb") as fh:

@@ -74,11 +74,15 @@ def fit_estimator(
     spec = fit_kalman(
         train.data, train.train, model, min_rate=options.min_rate, q_scale=options.process_noise_scale
     )
+    return spec, {"kalman": measured(spec), "filter_dynamics": model.report}
+
+
+def measured(spec: KalmanSpec) -> dict[str, Any]:
+    """What an estimator measured on clean transitions, per step."""
     s = spec.structure
-    measured = {
-        "kinematic_error": (s.q_kin**0.5).tolist(),  # per step, on clean transitions
+    return {
+        "kinematic_error": (s.q_kin**0.5).tolist(),
         "kinematic_error_clipped": (s.q_kin_clipped**0.5).tolist(),
         "velocity_clip": s.v_clip.tolist(),
         "model_error": (s.q_learned**0.5).tolist(),  # per seed and learned dim, held-out
     }
-    return spec, {"kalman": measured, "filter_dynamics": model.report}
