@@ -1,10 +1,11 @@
 """The Kalman estimator's cost per step (issue 15), against the env's own step.
 
-    .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000]
+    .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000] [--process simulator]
 
 Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
-on them) for one episode (the online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's),
-beside `env.step` of the same env. Prints µs per step and the ratio; one thread, as the grid's workers run.
+on them), or with ccil-kalman-sim's (the env's simulator, a forward-difference Jacobian), for one episode (the
+online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's), beside `env.step` of the same
+env. Prints µs per step and the ratio; one thread, as the grid's workers run.
 """
 
 from __future__ import annotations
@@ -15,11 +16,18 @@ import time
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from rail.envs import make_env
 from rail.methods.offline.bc_kalman import Settings
 from rail.models.dynamics import DynamicsModel
-from rail.models.kalman import KalmanEstimator, Structure, dynamics_process, kinematic_pairs
+from rail.models.kalman import (
+    KalmanEstimator,
+    Structure,
+    dynamics_process,
+    kinematic_pairs,
+    simulator_process,
+)
 
 
 def structure_for(env, n_models: int) -> Structure:
@@ -52,10 +60,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--process", choices=["learned", "simulator"], default="learned")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env = make_env(args.env)
-    env.reset(seed=0)
+    start_obs, _ = env.reset(seed=0)
     d, act = env.observation_space.shape[0], env.action_space.shape[0]
     action = np.zeros(act)
 
@@ -68,12 +77,19 @@ def main() -> None:
     print(f"{args.env} env.step: {env_us:.0f} µs")
     hidden = Settings().dynamics.hidden
     for n, b in ((1, 1), (10, 10)):
-        model = DynamicsModel(n_models=n, obs_dim=d, act_dim=act, hidden=hidden, seeds=list(range(n)))
         structure = structure_for(env, n)
-        kf = KalmanEstimator(structure, dynamics_process(model, structure.learned))
+        if args.process == "simulator":
+            process = simulator_process(args.env, structure.learned, n)
+        else:
+            model = DynamicsModel(n_models=n, obs_dim=d, act_dim=act, hidden=hidden, seeds=list(range(n)))
+            process = dynamics_process(model, structure.learned)
+        kf = KalmanEstimator(structure, process)
         rng = np.random.default_rng(0)
-        kf.reset(rng.normal(size=(n, b, d)))
-        obs, acts = rng.normal(size=(n, b, d)), np.zeros((n, b, act))
+        obs = rng.normal(size=(n, b, d))
+        if args.process == "simulator":
+            obs = start_obs + 0.01 * obs  # a state the simulator can step from
+        kf.reset(obs)
+        acts = np.zeros((n, b, act))
         us = per_step(functools.partial(kf.step, acts, obs), max(args.steps // (n * b), 50))
         print(
             f"filter, {n} seed(s) × {b} episode(s): {us:.0f} µs per step, {us / (n * b):.0f} µs per episode-step "
@@ -82,4 +98,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with threadpool_limits(1):  # BLAS threads fighting over busy cores made the filter up to 50× slower
+        main()
