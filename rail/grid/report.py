@@ -72,8 +72,8 @@ class Grid:
             return {}
         return {
             space: {
-                float(key.split("=")[1]): dict(enumerate(np.asarray(cell["scores"])[0].tolist()))
-                for key, cell in by_sigma.items()
+                float(key.split("=")[1]): dict(enumerate(np.asarray(scores["scores"])[0].tolist()))
+                for key, scores in by_sigma.items()
             }
             for space, by_sigma in result["evaluation"].items()
         }

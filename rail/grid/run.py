@@ -36,9 +36,7 @@ from rail.methods.offline import needs_discriminator
 
 @dataclass(frozen=True)
 class Task:
-    name: (
-        str  # prepare | discriminate | offline | online | tsne | demonstrator: a function of rail.grid.tasks
-    )
+    name: str  # prepare | discriminate | offline | online | tsne | demonstrator (rail.grid.tasks)
     data: DataSpec
     cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
     deps: tuple[str | None, ...] = ()  # keys of the tasks whose values it takes, in its function's order

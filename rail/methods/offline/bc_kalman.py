@@ -57,7 +57,11 @@ def with_estimator(
     fitted: Fitted, train: TrainingSet, options: Settings, *, seeds: list[int], desc: str
 ) -> Fitted:
     """`fitted` acting on a Kalman estimate: its process model trained on `train`, what it measured kept."""
-    spec, measured = fit_estimator(train, options, seeds=seeds, desc=desc)
+    return acting_on(fitted, *fit_estimator(train, options, seeds=seeds, desc=desc))
+
+
+def acting_on(fitted: Fitted, spec: KalmanSpec, measured: dict[str, Any]) -> Fitted:
+    """`fitted` acting on `spec`'s estimates, with what the estimator measured beside its own extras."""
     return dataclasses.replace(fitted, estimator=spec, extra={**fitted.extra, **measured})
 
 

@@ -12,7 +12,6 @@ times `process_noise_scale`, its Jacobian forward differences (one simulator ste
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 from rail.config import PolicyConfig, _check
@@ -51,6 +50,4 @@ def fit(
         q_scale=options.process_noise_scale,
         n_seeds=len(seeds),
     )
-    return dataclasses.replace(
-        fitted, estimator=spec, extra={**fitted.extra, "kalman": bc_kalman.measured(spec)}
-    )
+    return bc_kalman.acting_on(fitted, spec, {"kalman": bc_kalman.measured(spec)})
