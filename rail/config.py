@@ -423,6 +423,15 @@ class Params:
                 "policy.methods",
                 f"{method!r} needs the {disc!r} discriminator; add {disc!r} to discriminator.methods",
             )
+        online = _online_methods()
+        for m in self.online.methods:  # the stages train no other policy for an online run to start from
+            start = online.start_method(m)
+            _check(
+                start == online.DEFAULT_START,
+                "online.methods",
+                f"{m!r} deploys the offline {start!r} policy, which only the paper grid trains for it: list it "
+                "in paper.yaml's online.methods",
+            )
         if self.online.methods:  # every online run starts from the offline rail policy and discriminator
             _check(
                 "rail" in self.policy.methods and "rail" in self.discriminator.methods,

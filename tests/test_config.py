@@ -150,3 +150,9 @@ def test_a_partial_group_of_a_methods_settings_keeps_the_rest_of_its_default() -
     assert ensemble.kalman.min_rate == 0.05 and ensemble.kalman.process_noise_scale == 32.0  # its own default
     kalman = method_settings("bc-kalman", {"bc-kalman": {"dynamics": {"epochs": 40}}})
     assert kalman.dynamics.epochs == 40 and kalman.dynamics.data == "all"  # the filter's model, not CCIL's
+
+
+def test_an_online_method_from_another_offline_policy_is_for_the_paper_grid_only(tmp_path: Path) -> None:
+    path = write(tmp_path, "online: {methods: [ccil-kalman-online]}\n")
+    with pytest.raises(RailError, match=r"params.yaml: field 'online.methods': 'ccil-kalman-online' deploys"):
+        load_params(path)

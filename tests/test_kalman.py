@@ -339,10 +339,16 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         methods=["bc-expert", "bc-kalman", "ccil-kalman"],
         coverage=dataclasses.replace(PaperConfig().coverage, sets={}),
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
-        online=dataclasses.replace(PaperConfig().online, methods=[]),
+        online=dataclasses.replace(
+            PaperConfig().online,
+            methods=["ccil-kalman-frozen", "ccil-kalman-online"],
+            sigmas=[0.2],
+            noise_spaces=["raw"],
+        ),
     )
     store = ResultStore(Path(paper.results))
-    models = [t for t in plan(paper, params, store).tasks if t.name == "dynamics"]
+    tasks = plan(paper, params, store).tasks
+    models = [t for t in tasks if t.name == "dynamics"]
     assert len(models) == 2  # CCIL's and the filter's (shared by both Kalman methods), of the same settings
     assert {t.cell.settings.get("anneal", False) for t in models} == {False, True}
     run_grid(paper, params, LocalExecutor(), log=lambda line: None)
@@ -357,6 +363,14 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     ]  # CCIL's labels from the grid's shared dynamics cell, its filter
     assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
     assert ccil_kalman["kalman"] == stored["bc-kalman"]["extra"]["kalman"]  # one process model
+    # online: both runs deploy ccil-kalman's offline cell; only ccil-kalman-online updates (once per episode)
+    starts = {t.cell.method: t.deps[2] for t in tasks if t.name == "online"}
+    assert set(starts.values()) == {cells["ccil-kalman"].key}
+    runs = {c.method: store.load(c)["runs"] for c in paper_cells(paper, params) if c.kind == "online"}
+    for seed in ("0", "1"):
+        frozen, online = (runs[m][seed]["episodes"] for m in ("ccil-kalman-frozen", "ccil-kalman-online"))
+        assert [e["updates"] for e in frozen] == [0, 0] and [e["updates"] for e in online] == [1, 1]
+        assert frozen[0]["return"] == online[0]["return"]  # the same policy and filter until the first update
 
 
 # ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------
@@ -456,3 +470,64 @@ def test_ccil_kalman_ensemble_trains_members_per_seed_on_ccils_rows_with_ccil_ka
         fitted.policy, "Hopper-v5", sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0
     )
     assert returns.shape == (2, 2)  # one return per seed and episode, not per member
+
+
+# ---- online: each seed's estimator, and ccil-kalman-online's process model learning from the run --------
+
+
+def test_a_selected_estimator_gives_that_seeds_estimates() -> None:
+    from rail.models.kalman import select_estimator
+
+    spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05)
+    structure = dataclasses.replace(
+        spec.structure, learned=np.array([1, 3]), pos=np.array([0]), vel=np.array([1])
+    )
+    structure = dataclasses.replace(
+        structure,
+        q_learned=np.array([[0.1, 0.2], [0.3, 0.4]]),
+        prior_mean=np.zeros(4),
+        prior_var=np.ones(4),
+    )
+    spec = dataclasses.replace(spec, structure=structure)
+    gen = np.random.default_rng(0)
+    obs, actions = gen.normal(size=(6, 2, 1, 4)), gen.normal(size=(5, 2, 1, 2))
+    both, one = spec.start(), select_estimator(spec, 1).start()
+    np.testing.assert_allclose(one.reset(obs[0, 1:]), both.reset(obs[0])[1:], rtol=1e-6)
+    for t in range(5):
+        np.testing.assert_allclose(
+            one.step(actions[t, 1:], obs[t + 1, 1:]), both.step(actions[t], obs[t + 1])[1:], rtol=1e-6
+        )
+    assert select_estimator(spec, 1).dynamics.kwargs["seeds"] == [4]
+
+
+def _transition(s: np.ndarray, a: np.ndarray, s_next: np.ndarray, end: bool) -> Any:
+    from rail.methods.online import Transition
+
+    return Transition(s, a, a, 0.5, False, False, False, 0.0, s_next, end, False)
+
+
+def test_the_online_learner_fits_the_filters_model_to_the_runs_next_estimates() -> None:
+    from rail.methods.online.ccil_kalman_online import ProcessModelLearner, Settings
+
+    model = tiny_dynamics([0])
+    gen = np.random.default_rng(0)
+    clean_s, clean_a = gen.normal(size=(200, 4)), gen.normal(size=(200, 2))
+    settings = Settings(steps=300, lr=1e-2, online_share=1.0)  # only the run's rows
+    learner = ProcessModelLearner(model, (clean_s, clean_a, clean_s), settings, seed=0)
+    s, a = gen.normal(size=(50, 4)), gen.normal(size=(50, 2))
+    shift = np.array([0.5, -0.5, 1.0, 0.0])  # the run's next estimates: s + shift
+    asks = [learner.observe(_transition(s[t], a[t], s[t] + shift, end=t == 49)) for t in range(50)]
+    assert asks == [False] * 49 + [True]  # an update at the episode's end
+
+    def error() -> float:
+        with torch.no_grad():
+            got = model.residual(
+                torch.tensor(s[None], dtype=torch.float32), torch.tensor(a[None], dtype=torch.float32)
+            )
+        return float(np.abs(got[0].numpy() - shift).mean())
+
+    before = error()
+    record = learner.update()
+    assert record["samples"] == 50 and record["gradient_steps"] == 300
+    assert record["model_loss_after"] < record["model_loss_before"]
+    assert error() < 0.2 * before  # the model now predicts the run's transitions

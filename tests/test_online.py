@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from rail.config import DensityConfig, DiscriminatorConfig, OnlineConfig, Params
 from rail.models.density import GMMDensity, InclusionTable
 from rail.models.nets import Discriminator, select_model
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
+from rail.online.run import run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
 from rail.stages.audit import run_audit
 from rail.stages.density import run_density
@@ -243,6 +245,49 @@ def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(
     logs = {m: read_run(in_repo / f"logs/online/Hopper-v5/{m}/sigma-0.1/seed-0.mcap") for m in summaries}
     first = {m: log.steps["action"][0].to_list() for m, log in logs.items()}
     assert first["frozen"] == first["bc-online"] == first["rail-noutm"]  # same policy, same first draw
+
+
+class _Shift:
+    """An estimator whose estimate is the observation + 1; it keeps what it was given."""
+
+    def __init__(self) -> None:
+        self.seen: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+
+    def start(self) -> _Shift:
+        return self
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        self.seen.append(obs[0, 0].copy())
+        return obs + 1
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        self.actions.append(action[0, 0].copy())
+        return self.reset(obs)
+
+
+class _Keep:
+    """A learner that keeps every step and never updates."""
+
+    def __init__(self) -> None:
+        self.steps: list[Any] = []
+
+    def observe(self, step: Any) -> bool:
+        self.steps.append(step)
+        return False
+
+
+def test_with_an_estimator_the_policy_and_the_learner_see_its_estimates(in_repo: Path) -> None:
+    spec, _ = prepare(tiny_online(episodes=1), Run("Hopper-v5", "frozen", 0.1, 0, 0.5, 1))
+    estimator, learner = _Shift(), _Keep()
+    spec = dataclasses.replace(spec, estimator=estimator, learner=learner)
+    run_episodes(spec, None, "test")
+    steps = learner.steps
+    assert len(estimator.seen) == len(steps) + 1  # the first observation, then one per step
+    for k, step in enumerate(steps):
+        np.testing.assert_array_equal(step.obs, estimator.seen[k] + 1)
+        np.testing.assert_array_equal(step.next_obs, estimator.seen[k + 1] + 1)
+        np.testing.assert_array_equal(step.action, estimator.actions[k])  # the filter hears each action
 
 
 KILLED_RUN = """

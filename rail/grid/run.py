@@ -20,7 +20,6 @@ from rail.errors import RailError
 from rail.grid import tasks
 from rail.grid.executor import Executor, Future
 from rail.grid.spec import (
-    OFFLINE_START,
     Cell,
     DataSpec,
     PaperConfig,
@@ -32,6 +31,7 @@ from rail.grid.spec import (
 )
 from rail.grid.store import ResultStore
 from rail.methods.offline import needs_discriminator
+from rail.methods.online import DEFAULT_START, start_method
 
 
 @dataclass(frozen=True)
@@ -99,26 +99,29 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
         need(Task("prepare", cell.data))
         if cell.kind == "offline":
             need_offline(cell)
-        elif cell.kind == "online":  # its policies: the offline RAIL cell again, even where it is stored
+        elif cell.kind == "online":  # its policies: their offline cell again, even where it is stored
             start, disc = _offline_start(cell, params), _discriminator_of(cell, params)
             need_offline(start)
+            need(Task("discriminate", cell.data, disc, (data,)))  # RAIL's, whatever the policy
             need(Task("online", cell.data, cell, (data, disc.key, start.key)))  # type: ignore[union-attr]
         elif cell.kind == "discriminator":
             need(Task("discriminate", cell.data, cell, (data,)))
         else:
             need(Task(cell.kind, cell.data, cell, (data,)))
+    orphans = {d for t in result.tasks for d in t.deps if d} - seen
+    assert not orphans, f"tasks take the values of {orphans}, which no task computes"
     return result
 
 
 def _offline_start(cell: Cell, params: Params) -> Cell:
-    return offline_cell(params, cell.data, OFFLINE_START, cell.seeds)
+    return offline_cell(params, cell.data, start_method(cell.method), cell.seeds)
 
 
 def _discriminator_of(cell: Cell, params: Params) -> Cell | None:
     """The discriminator cell a cell needs (itself, for a discriminator cell)."""
     if cell.kind == "discriminator":
         return cell
-    method = {"offline": cell.method, "online": OFFLINE_START}.get(cell.kind)
+    method = {"offline": cell.method, "online": DEFAULT_START}.get(cell.kind)
     name = needs_discriminator(method) if method else None
     return None if name is None else discriminator_cell(params, cell.data, name, cell.seeds)
 

@@ -23,6 +23,7 @@ from rail.config import (
     read_yaml,
 )
 from rail.errors import RailError
+from rail.methods.online import DEFAULT_START, start_method
 from rail.methods.online import method_settings as online_settings
 
 CellKind = Literal["offline", "discriminator", "dynamics", "tsne", "online", "demonstrator"]
@@ -82,8 +83,8 @@ class TsneConfig:
 
 @dataclass(frozen=True)
 class OnlineGridConfig:
-    """The paper's online comparison: every method from the offline RAIL policy of each seed, per σ; the
-    other online settings are params.yaml's `online` group."""
+    """The paper's online comparison: every method from an offline policy of each seed (RAIL's unless the
+    method names another), per σ; the other online settings are params.yaml's `online` group."""
 
     methods: list[str] = field(default_factory=lambda: ["rail", "rail-noutm", "bc-online", "frozen"])
     sigmas: list[float] = field(default_factory=lambda: [0.1, 0.2])
@@ -250,21 +251,20 @@ def filter_dynamics_cell(params: Params, data: DataSpec, method: str, seeds: tup
     return Cell("dynamics", data, "", seeds, model, variant="kalman filter")
 
 
-OFFLINE_START = "rail"  # every online method starts from the offline RAIL policy and discriminator
-
-
 def online_cell(
     params: Params, data: DataSpec, method: str, sigma: float, space: str, seeds: tuple[int, ...]
 ) -> Cell:
+    """A method's runs at one σ: RAIL's discriminator of each seed, and the policy of its START method."""
     online = {
         k: v for k, v in dataclasses.asdict(params.online).items() if k not in ("methods", "sigmas", "seeds")
     } | {"noise_space": space}
-    start = offline_cell(params, data, OFFLINE_START, seeds).settings
-    settings = {
-        "online": online,
-        "sigma": sigma,
-        "offline": {k: start[k] for k in ("policy", "discriminator")},
-    }
+    rail = offline_cell(params, data, DEFAULT_START, seeds).settings
+    offline = {k: rail[k] for k in ("policy", "discriminator")}
+    start = start_method(method)
+    if start != DEFAULT_START:  # (from RAIL's policy, the key is what it was before START existed)
+        deployed = offline_cell(params, data, start, seeds).settings
+        offline["start"] = {"method": start} | {k: v for k, v in deployed.items() if k != "evaluate"}
+    settings = {"online": online, "sigma": sigma, "offline": offline}
     if (options := online_settings(method, params.online_methods)) is not None:
         settings["method"] = dataclasses.asdict(options)
     return Cell("online", data, method, seeds, settings, variant=online_variant(sigma, space))

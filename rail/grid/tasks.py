@@ -206,14 +206,16 @@ def _plain(value: Any) -> Any:
 
 
 def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> Output:
-    """Lifelong runs of one online method at one σ, one per seed of the block, from the offline RAIL policy
-    and discriminator of that seed (no MCAP: the grid keeps per-episode numbers)."""
+    """Lifelong runs of one online method at one σ, one per seed of the block, from the offline policy of its
+    START method (and its estimator) and RAIL's discriminator of that seed (no MCAP: the grid keeps
+    per-episode numbers)."""
     from rail.methods.losses import bc_weights
+    from rail.models.kalman import select_estimator
     from rail.models.nets import select_model
     from rail.online.run import run_episodes
     from rail.stages.online import Run, build_run, summarise
 
-    train = prepared.value.carry
+    train, deployed = prepared.value.carry, policy.value.carry
     cfg = _group("online", cell)
     sigma = cell.settings["sigma"]
     runs, update_seconds = {}, []
@@ -224,10 +226,11 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
             run,
             train.data,
             train.density,
-            select_model(policy.value.carry.policy, k),
+            select_model(deployed.policy, k),
             select_model(discriminator.value.carry.disc, k),
             bc_weights(discriminator.value.carry.d[k]),
             _online_options(cell),
+            estimator=select_estimator(deployed.estimator, k) if deployed.estimator is not None else None,
         )
         result = run_episodes(spec, None, desc=f"{cell.label} seed {seed}")
         runs[str(seed)] = {"summary": summarise(result.episodes), "episodes": result.episodes}

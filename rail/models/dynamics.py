@@ -149,6 +149,18 @@ class DynamicsModel(nn.Module):
             )
 
 
+def select_dynamics(model: DynamicsModel, k: int) -> DynamicsModel:
+    """Model k of a stack, as a stack of one (its own copy: an online learner trains it in place)."""
+    kwargs = model.kwargs | {"n_models": 1, "seeds": [model.kwargs["seeds"][k]]}
+    stats = {name: buffer.numpy() for name, buffer in model.named_buffers() if name != "mask"}
+    one = DynamicsModel(**kwargs, **stats)
+    with torch.no_grad():
+        for dst, src in zip(one.net.parameters(), model.net.parameters(), strict=True):
+            dst.copy_(src[k : k + 1])
+    one.report = model.report
+    return one
+
+
 def save_dynamics(path: Path, model: DynamicsModel, extra: dict[str, Any]) -> None:
     """The model with its constructor arguments, what `fit_dynamics` measured and `extra` (e.g. the data's
     fingerprint)."""

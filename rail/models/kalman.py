@@ -25,7 +25,7 @@ import numpy as np
 from rail.data.offline import OfflineData
 from rail.envs import make_env
 from rail.errors import RailError
-from rail.models.dynamics import EPS, DynamicsModel
+from rail.models.dynamics import EPS, DynamicsModel, select_dynamics
 from rail.models.nets import read_model, save_model, write_payload
 
 ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
@@ -338,6 +338,13 @@ class KalmanSpec:
             else simulator_process(self.simulator, learned, len(self.structure.q_learned))
         )
         return KalmanEstimator(self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale)
+
+
+def select_estimator(spec: KalmanSpec, k: int) -> KalmanSpec:
+    """Seed k's estimator as a stack of one (the online phase deploys one seed at a time)."""
+    structure = dataclasses.replace(spec.structure, q_learned=spec.structure.q_learned[k : k + 1])
+    dynamics = select_dynamics(spec.dynamics, k) if spec.dynamics is not None else None
+    return dataclasses.replace(spec, structure=structure, dynamics=dynamics)
 
 
 def save_kalman(path: Path, spec: KalmanSpec) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rail.envs import ObservationNoise, d4rl_score, episode_seed
+from rail.evaluation import Estimator, EstimatorSpec
 from rail.methods.online import Learner, Transition
 from rail.models.nets import Discriminator, GaussianPolicy
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
@@ -44,6 +45,7 @@ class RunSpec:
     action_seed: int
     act: Act
     env_id: str
+    estimator: EstimatorSpec | None = None  # the policy acts on its estimate; a new filter every episode
 
 
 @dataclass
@@ -124,8 +126,20 @@ class _StepLog:
         self.pending.clear()
 
 
+def _estimate(filtering: Estimator | None, obs: np.ndarray, action: np.ndarray | None = None) -> np.ndarray:
+    """What the policy sees of `obs`: the observation itself, or the filter's estimate after `action` led to
+    it (no action: the episode's first)."""
+    if filtering is None:
+        return obs
+    if action is None:
+        return filtering.reset(obs[None, None])[0, 0]
+    return filtering.step(action[None, None], obs[None, None], np.ones((1, 1), dtype=bool))[0, 0]
+
+
 def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunResult:
-    """Play `spec.episodes` episodes with one policy that carries over."""
+    """Play `spec.episodes` episodes with one policy that carries over. With an estimator, the policy, κ, the
+    learner and the records see its estimates in place of the noisy observations; each episode starts a new
+    filter, so an update of the estimator's model (at an episode's end) acts from the next episode on."""
     env, learner = spec.env, spec.learner
     actor, critic = NumpyPolicy(spec.policy), NumpyDiscriminator(spec.disc)
     rng = np.random.default_rng(spec.action_seed)
@@ -136,7 +150,8 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
     result, global_step, n_updates = RunResult(), 0, 0
     for e in tqdm(range(spec.episodes), desc=desc, unit="ep", leave=False, mininterval=2.0):
         obs, info = env.reset(seed=episode_seed(spec.seed, "online", e))
-        true_obs = info["true_obs"]
+        filtering = spec.estimator.start() if spec.estimator is not None else None
+        obs, true_obs = _estimate(filtering, obs), info["true_obs"]
         spec.utm.new_episode()
         log = _StepLog(recorder, dt)
         updates: list[dict] = []
@@ -148,6 +163,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
             counted, shifted, triggered = spec.utm.step(kappa)
             qpos = sim.qpos.copy()
             next_obs, reward, terminated, truncated, info = env.step(action)
+            next_obs = _estimate(filtering, next_obs, action)
             log.pending.append(
                 step_record(e, step, global_step, dt, true_obs, obs, qpos, action, reward, (kappa, p_e, p_s))
                 | {"shifted": shifted, "shift_count": spec.utm.count}

@@ -14,7 +14,7 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,7 +24,7 @@ from rail.envs import ObservationNoise, make_env
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
-from rail.methods.online import Context, method_module, method_settings
+from rail.methods.online import DEFAULT_START, Context, method_module, method_settings
 from rail.models.nets import Discriminator, GaussianPolicy, load_model, select_model
 from rail.online.run import RunResult, RunSpec, run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
@@ -43,7 +43,8 @@ from rail.telemetry.recorder import RunTelemetry
 from rail.telemetry.rerun_log import RerunRunWriter
 from rail.telemetry.robot import RobotModel
 
-OFFLINE_METHOD = "rail"  # every online method starts from the offline RAIL policy and discriminator
+if TYPE_CHECKING:
+    from rail.models.kalman import KalmanSpec
 
 
 @dataclass(frozen=True)
@@ -69,8 +70,8 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
     density_path = density_dir(run.env_id) / "density.npz"
     density = DensityModel.load(density_path)
     density.check(data, density_path)
-    policy_path = policy_dir(run.env_id, OFFLINE_METHOD) / "model.pt"
-    disc_path = discriminator_dir(run.env_id, OFFLINE_METHOD) / "model.pt"
+    policy_path = policy_dir(run.env_id, DEFAULT_START) / "model.pt"
+    disc_path = discriminator_dir(run.env_id, DEFAULT_START) / "model.pt"
     obs_dim, act_dim = data.obs.shape[1], data.action.shape[1]
     stacked_policy = load_model(policy_path, obs_dim=obs_dim, act_dim=act_dim)
     stacked_disc = load_model(disc_path, obs_dim=obs_dim, act_dim=act_dim)
@@ -83,7 +84,7 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
             "is not among the offline seeds (rerun `dvc repro`)"
         )
     k = params.seeds.index(run.seed)
-    weights = load_weights(run.env_id, OFFLINE_METHOD, data.fingerprint, len(params.seeds))[k]
+    weights = load_weights(run.env_id, DEFAULT_START, data.fingerprint, len(params.seeds))[k]
     options = method_settings(run.method, params.online_methods)
     spec = build_run(
         cfg,
@@ -125,11 +126,22 @@ def build_run(
     disc: Discriminator,
     weights: np.ndarray,
     options: Any,
+    estimator: KalmanSpec | None = None,
 ) -> RunSpec:
     """A run from one seed's offline policy and discriminator (single models) and its BC weights on D_O;
-    `options`: the method's own settings (`online_methods`)."""
+    `options`: the method's own settings (`online_methods`); `estimator`: what the policy acts on, if any."""
     method = method_module(run.method)
-    ctx = Context(cfg, data, density, policy, disc, weights, seed=cfg.seed + run.seed, options=options)
+    ctx = Context(
+        cfg,
+        data,
+        density,
+        policy,
+        disc,
+        weights,
+        seed=cfg.seed + run.seed,
+        options=options,
+        estimator=estimator,
+    )
     env = ObservationNoise(
         make_env(run.env_id), sigma=run.sigma, space=cfg.noise_space, obs_std=density.obs_std
     )
@@ -154,6 +166,7 @@ def build_run(
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
         act=cfg.act,
         env_id=run.env_id,
+        estimator=estimator,
     )
 
 

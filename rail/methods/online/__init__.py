@@ -1,10 +1,12 @@
 """The online methods: one module per method, found by its name (`rail-noutm` is `rail_noutm.py`).
 
-Every method deploys the offline RAIL policy and discriminator of its seed in the noisy env; the run loop
-(`rail.online.run`) scores each state with κ, keeps the update-time manager's count of shifted steps and
-records every step. A method module defines
+Every method deploys an offline policy of its seed in the noisy env (RAIL's, unless it names another) beside
+the offline RAIL discriminator; the run loop (`rail.online.run`) scores each state with κ, keeps the
+update-time manager's count of shifted steps and records every step. A method module defines
 - `DETECT`: whether κ < κ_TH flags a state as shifted (False: every step counts, so N_ds steps trigger);
 - `learner(ctx: Context) -> Learner | None`: what learns from the run's own experience (None: frozen);
+- optionally `START`: the offline method whose policy it deploys, with that policy's state estimator if it
+  has one (the policy then sees the estimate, and so does the learner); `rail` where absent;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `online_methods: {NAME: {...}}` fills it,
   it reaches `learner` as `ctx.options`, and only this method's grid cells have it in their key.
 Adding a method = adding a module here: no stage and no config change.
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
     from rail.config import OnlineConfig
     from rail.data.offline import OfflineData
     from rail.methods.density import DensityModel
+    from rail.models.kalman import KalmanSpec
     from rail.models.nets import Discriminator, GaussianPolicy
 
 
@@ -41,6 +44,7 @@ class Context:
     weights: np.ndarray  # the offline BC weights w of every D_O row
     seed: int  # the learner's random stream
     options: Any  # the method's own settings (None for a method without)
+    estimator: KalmanSpec | None = None  # what the policy acts on (one seed's), from the START method
 
     @property
     def train_rows(self) -> np.ndarray:
@@ -56,7 +60,7 @@ class Context:
 class Transition:
     """One step of the run as a learner sees it."""
 
-    obs: np.ndarray  # the noisy observation the policy saw
+    obs: np.ndarray  # what the policy saw: the noisy observation, or the estimator's estimate from it
     sampled_action: np.ndarray  # a ~ π(·|s) before clipping (what a policy gradient scores)
     action: np.ndarray  # the action applied, clipped to the action space
     kappa: float
@@ -64,7 +68,7 @@ class Transition:
     counted: bool  # the update-time manager counted this step (shifted, or every step without detection)
     triggered: bool  # N_ds counted steps in a row: the update-time manager asks for an update now
     reward: float
-    next_obs: np.ndarray
+    next_obs: np.ndarray  # what the policy sees next (an estimate, as `obs`)
     terminated: bool
     truncated: bool
 
@@ -93,6 +97,14 @@ def method_module(name: str) -> ModuleType:
     if name not in method_names():
         raise RailError(f"unknown online method {name!r}; expected one of {method_names()}")
     return importlib.import_module(f"{__name__}.{name.replace('-', '_')}")
+
+
+DEFAULT_START = "rail"  # the offline method an online method deploys unless its module names another
+
+
+def start_method(name: str) -> str:
+    """The offline method whose policy (and estimator) the online method `name` deploys."""
+    return getattr(method_module(name), "START", DEFAULT_START)
 
 
 def settings_class(name: str) -> type | None:
