@@ -531,3 +531,17 @@ def test_the_online_learner_fits_the_filters_model_to_the_runs_next_estimates() 
     assert record["samples"] == 50 and record["gradient_steps"] == 300
     assert record["model_loss_after"] < record["model_loss_before"]
     assert error() < 0.2 * before  # the model now predicts the run's transitions
+
+
+def test_each_online_method_is_compared_with_the_frozen_run_of_its_own_policy() -> None:
+    from rail.methods.online import frozen_baseline
+
+    names = ["rail", "frozen", "gail", "ccil-kalman-frozen", "ccil-kalman-online"]
+    assert [frozen_baseline(m, names) for m in names] == [
+        "frozen",
+        None,
+        "frozen",
+        None,
+        "ccil-kalman-frozen",
+    ]
+    assert frozen_baseline("ccil-kalman-online", ["rail", "frozen"]) is None  # no frozen ccil-kalman listed

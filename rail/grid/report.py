@@ -33,6 +33,7 @@ from rail.grid.spec import (
 )
 from rail.grid.store import ResultStore
 from rail.io import atomic_path
+from rail.methods.online import frozen_baseline
 from rail.paper import COVERAGE, OFFLINE, OURS_TO_PAPER, REGULARISER, SIGMAS, STABILITY
 from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
@@ -445,7 +446,8 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
                 curves.setdefault((env_id, sigma), {})[m] = np.array(
                     [[e["score"] for e in runs[m][s]] for s in sorted(runs[m])]
                 )
-                diff = _paired(score[m], score.get("frozen", {})) if m != "frozen" else None
+                frozen = frozen_baseline(m, cfg.methods)
+                diff = _paired(score[m], score.get(frozen, {})) if frozen else None
                 eps = [e for r in runs[m].values() for e in r]
                 per_run = {
                     k: float(np.mean([sum(e[k] for e in r) for r in runs[m].values()]))
@@ -492,7 +494,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     sigma_s = max(cfg.sigmas)
     text = (
         "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
-        "the frozen offline policy [95% CI], * = excludes 0; updates, gradient steps and update wall seconds "
+        "the same offline policy deployed frozen (a method without a learner: `frozen` for RAIL's) [95% CI], * = excludes 0; updates, gradient steps and update wall seconds "
         "(this machine's, costs.jsonl) per run; shifted: steps with κ < κ_TH.\n\n"
         + markdown_table(
             ["env", "σ", "method", "score", "Δ frozen", "updates", "gradient steps", "update s", "shifted"],

@@ -160,7 +160,7 @@ def build_run(
         disc=disc,
         scorer=scorer,
         utm=UpdateTimeManager(cfg.n_ds, run.threshold, detect=method.DETECT),
-        learner=method.learner(ctx),
+        learner=method.learner(ctx) if hasattr(method, "learner") else None,  # none: frozen
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),

@@ -4,7 +4,7 @@ Every method deploys an offline policy of its seed in the noisy env (RAIL's, unl
 the offline RAIL discriminator; the run loop (`rail.online.run`) scores each state with κ, keeps the
 update-time manager's count of shifted steps and records every step. A method module defines
 - `DETECT`: whether κ < κ_TH flags a state as shifted (False: every step counts, so N_ds steps trigger);
-- `learner(ctx: Context) -> Learner | None`: what learns from the run's own experience (None: frozen);
+- `learner(ctx: Context) -> Learner`: what learns from the run's own experience; a frozen method has none;
 - optionally `START`: the offline method whose policy it deploys, with that policy's state estimator if it
   has one (the policy then sees the estimate, and so does the learner); `rail` where absent;
 - if it has settings of its own, a `Settings` dataclass: params.yaml `online_methods: {NAME: {...}}` fills it,
@@ -105,6 +105,17 @@ DEFAULT_START = "rail"  # the offline method an online method deploys unless its
 def start_method(name: str) -> str:
     """The offline method whose policy (and estimator) the online method `name` deploys."""
     return getattr(method_module(name), "START", DEFAULT_START)
+
+
+def is_frozen(name: str) -> bool:
+    """Nothing learns in its runs: the baseline of every method that deploys the same policy."""
+    return not hasattr(method_module(name), "learner")
+
+
+def frozen_baseline(name: str, names: list[str]) -> str | None:
+    """The frozen method among `names` that deploys the policy `name` deploys (None if none, or `name` is it)."""
+    start = start_method(name)
+    return next((m for m in names if is_frozen(m) and start_method(m) == start and m != name), None)
 
 
 def settings_class(name: str) -> type | None:

@@ -1,13 +1,5 @@
 """ccil-kalman's policy deployed as it is, on its filter's estimates (issue 15, beyond the paper): the frozen
-baseline of `ccil-kalman-online`, the same policy, filter, episode starts and noise draws."""
-
-from __future__ import annotations
-
-from rail.methods.online import Context
+baseline of `ccil-kalman-online`, the same policy, filter, episode starts and noise draws (no `learner`)."""
 
 START = "ccil-kalman"
 DETECT = True
-
-
-def learner(ctx: Context) -> None:
-    return None
