@@ -545,3 +545,23 @@ def test_each_online_method_is_compared_with_the_frozen_run_of_its_own_policy() 
         "ccil-kalman-frozen",
     ]
     assert frozen_baseline("ccil-kalman-online", ["rail", "frozen"]) is None  # no frozen ccil-kalman listed
+
+
+def test_a_policy_that_does_not_learn_online_acts_with_its_mean_and_its_cells_say_so() -> None:
+    from rail.config import Params
+    from rail.grid.spec import data_spec, online_cell
+    from rail.methods.online import act_of
+
+    assert [act_of(m, "sample") for m in ("rail", "frozen", "ccil-kalman-frozen", "ccil-kalman-online")] == [
+        "sample",
+        "sample",
+        "mean",
+        "mean",
+    ]
+    params = Params()
+    data = data_spec(params, "Hopper-v5")
+    cells = {m: online_cell(params, data, m, 0.1, "raw", (0,)) for m in ("frozen", "ccil-kalman-frozen")}
+    assert cells["frozen"].settings["online"]["act"] == "sample"
+    assert cells["ccil-kalman-frozen"].settings["online"]["act"] == "mean"
+    assert cells["ccil-kalman-frozen"].settings["offline"]["start"]["method"] == "ccil-kalman"
+    assert "start" not in cells["frozen"].settings["offline"]  # RAIL's cells keep their keys

@@ -23,7 +23,7 @@ from rail.config import (
     read_yaml,
 )
 from rail.errors import RailError
-from rail.methods.online import DEFAULT_START, start_method
+from rail.methods.online import DEFAULT_START, act_of, start_method
 from rail.methods.online import method_settings as online_settings
 
 CellKind = Literal["offline", "discriminator", "dynamics", "tsne", "online", "demonstrator"]
@@ -257,13 +257,16 @@ def online_cell(
     """A method's runs at one σ: RAIL's discriminator of each seed, and the policy of its START method."""
     online = {
         k: v for k, v in dataclasses.asdict(params.online).items() if k not in ("methods", "sigmas", "seeds")
-    } | {"noise_space": space}
+    } | {"noise_space": space, "act": act_of(method, params.online.act)}
     rail = offline_cell(params, data, DEFAULT_START, seeds).settings
     offline = {k: rail[k] for k in ("policy", "discriminator")}
     start = start_method(method)
     if start != DEFAULT_START:  # (from RAIL's policy, the key is what it was before START existed)
         deployed = offline_cell(params, data, start, seeds).settings
-        offline["start"] = {"method": start} | {k: v for k, v in deployed.items() if k != "evaluate"}
+        offline["start"] = {
+            "method": start,
+            "settings": {k: v for k, v in deployed.items() if k != "evaluate"},
+        }
     settings = {"online": online, "sigma": sigma, "offline": offline}
     if (options := online_settings(method, params.online_methods)) is not None:
         settings["method"] = dataclasses.asdict(options)

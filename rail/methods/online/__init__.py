@@ -7,6 +7,8 @@ update-time manager's count of shifted steps and records every step. A method mo
 - `learner(ctx: Context) -> Learner`: what learns from the run's own experience; a frozen method has none;
 - optionally `START`: the offline method whose policy it deploys, with that policy's state estimator if it
   has one (the policy then sees the estimate, and so does the learner); `rail` where absent;
+- optionally `ACT`: how it acts ("sample" | "mean"), where not `online.act` (a method whose policy does not
+  learn acts as the offline evaluation does, with μ(s));
 - if it has settings of its own, a `Settings` dataclass: params.yaml `online_methods: {NAME: {...}}` fills it,
   it reaches `learner` as `ctx.options`, and only this method's grid cells have it in their key.
 Adding a method = adding a module here: no stage and no config change.
@@ -105,6 +107,11 @@ DEFAULT_START = "rail"  # the offline method an online method deploys unless its
 def start_method(name: str) -> str:
     """The offline method whose policy (and estimator) the online method `name` deploys."""
     return getattr(method_module(name), "START", DEFAULT_START)
+
+
+def act_of(name: str, default: str) -> str:
+    """How the method's policy acts: its own `ACT`, else `default` (params.yaml `online.act`)."""
+    return getattr(method_module(name), "ACT", default)
 
 
 def is_frozen(name: str) -> bool:

@@ -24,6 +24,7 @@ from rail.methods.online import Context, Transition
 from rail.models.dynamics import DynamicsModel
 
 START = "ccil-kalman"
+ACT = "mean"  # [decision] its policy does not learn: it acts as ccil-kalman's offline evaluation does, with μ(s)
 DETECT = True  # κ is recorded as for every method; the updates follow episodes, not shifted steps
 
 
