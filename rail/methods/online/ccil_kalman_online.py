@@ -8,6 +8,7 @@ The target is self-supervised: no state, no label, no σ is given. It is the pos
 observation y_{t+1}: x̂_{t+1} = x̂⁻ + K (y_{t+1} − x̂⁻), so each step moves Δ̂ by K·(innovation), trusting the
 observation as much as the filter does; the raw observation as target (K = 1) made the model worse in a probe
 (docs/kalman.md). The policy does not change. A new filter starts each episode with the updated model.
+Measured (Hopper, 10 seeds × 20 episodes): +1.7 / +1.0 over ccil-kalman-frozen at σ = 0.1 / 0.2, within noise.
 """
 
 from __future__ import annotations
