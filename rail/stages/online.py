@@ -24,7 +24,7 @@ from rail.envs import ObservationNoise, make_env
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
-from rail.methods.online import DEFAULT_START, Context, act_of, method_module, method_settings
+from rail.methods.online import DEFAULT_START, Context, act_of, is_frozen, method_module, method_settings
 from rail.models.nets import Discriminator, GaussianPolicy, load_model, select_model
 from rail.online.run import RunResult, RunSpec, run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
@@ -160,7 +160,7 @@ def build_run(
         disc=disc,
         scorer=scorer,
         utm=UpdateTimeManager(cfg.n_ds, run.threshold, detect=method.DETECT),
-        learner=method.learner(ctx) if hasattr(method, "learner") else None,  # none: frozen
+        learner=None if is_frozen(run.method) else method.learner(ctx),
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
