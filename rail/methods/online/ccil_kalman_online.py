@@ -1,7 +1,8 @@
 """ccil-kalman deployed with its filter's process model learning from the run (issue 15, beyond the paper).
 
-The filter's learned model Δ̂(s, a) was fit on D_O's clean transitions; the deployed policy, acting on noisy
-estimates, visits states D_O covers thinly, where Δ̂ errs and the filter's predictions with it. After every
+The filter's learned model Δ̂(s, a) was fit on D_O's clean transitions; the hypothesis was that the deployed
+policy visits states D_O covers thinly, where Δ̂ errs (measured since: it errs there as on D_O's held-out rows,
+and this update makes it 3.5× worse on the run's true transitions; docs/kalman.md). After every
 episode the model takes `steps` Adam steps on batches drawn `online_share` from the run's own transitions
 (filter estimate, action) → next estimate, the rest from D_O's clean ones (which keep it where it was right).
 The target is self-supervised: no state, no label, no σ is given. It is the posterior x̂_{t+1}, not the noisy
