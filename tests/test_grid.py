@@ -12,7 +12,7 @@ from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Para
 from rail.errors import RailError
 from rail.grid.executor import LocalExecutor
 from rail.grid.report import write_paper_report
-from rail.grid.run import plan, plan_text, run_grid
+from rail.grid.run import estimate_seconds, plan, plan_text, run_grid
 from rail.grid.spec import PaperConfig, load_paper, paper_cells
 from rail.grid.store import ResultStore
 from tests.conftest import REPO, tiny_demos
@@ -87,6 +87,26 @@ def test_paper_yaml_is_checked(tmp_path: Path) -> None:
     with pytest.raises(RailError, match="seeds_per_cell"):
         load_paper(bad)
     assert load_paper("paper.yaml").seeds == list(range(10))
+
+
+def test_a_task_never_run_on_its_env_is_estimated_from_its_method_on_the_other_envs(tmp_path: Path) -> None:
+    params, paper = tiny_params(), tiny_paper(tmp_path / "results")
+    work = plan(paper, params, ResultStore(Path(paper.results)))
+    task = next(t for t in work.tasks if t.name == "offline")
+    other = "Walker2d-v5" if task.env_id != "Walker2d-v5" else "Hopper-v5"
+
+    def cost(env_id: str, method: str, seconds: float) -> dict:
+        return {"task": "offline", "env_id": env_id, "method": method, "seconds": seconds, "seeds": 2}
+
+    here = [cost(task.env_id, task.method, 10.0), cost(other, task.method, 1000.0)]
+    assert estimate_seconds(task, params, here) == (5.0 * task.seeds, "measured")
+    elsewhere = [
+        cost(other, task.method, 100.0),
+        cost(other, task.method, 300.0),
+        cost(task.env_id, "x", 1.0),
+    ]
+    assert estimate_seconds(task, params, elsewhere) == (100.0 * task.seeds, "other envs")
+    assert estimate_seconds(task, params, [cost(task.env_id, "x", 1.0)])[1] == "budget"
 
 
 @pytest.mark.agents

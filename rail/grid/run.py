@@ -8,6 +8,7 @@ a seed block, shared by every method weighted by it), then the cells: `offline` 
 
 from __future__ import annotations
 
+import collections
 import os
 import statistics
 from collections.abc import Callable
@@ -207,23 +208,27 @@ GUESS_SECONDS = {
 }
 
 
-def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) -> tuple[float, bool]:
-    """(seconds, measured?): the median measured cost per seed of the same task, env and method."""
-    same = [
-        c["seconds"] / max(c["seeds"], 1)
-        for c in costs
-        if (c["task"], c["env_id"], c["method"]) == (task.name, task.env_id, task.method)
-    ]
-    if same:
-        return statistics.median(same) * max(task.seeds, 1), True
+def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) -> tuple[float, str]:
+    """(seconds, source): the median measured cost per seed of the same task and method on the same env
+    ("measured"), else on the other envs ("other envs": a method's cost is mostly its own updates, which
+    the budget's one rate for every method misjudges up to 10×, e.g. DWBC's), else from the budget."""
+    for source, same_env in (("measured", True), ("other envs", False)):
+        per_seed = [
+            c["seconds"] / max(c["seeds"], 1)
+            for c in costs
+            if (c["task"], c["method"]) == (task.name, task.method)
+            and (c["env_id"] == task.env_id) == same_env
+        ]
+        if per_seed:
+            return statistics.median(per_seed) * max(task.seeds, 1), source
     if task.name == "offline":
         per_seed = params.policy.steps / GUESS_UPDATES_PER_S["policy"] + GUESS_SECONDS["evaluate_per_seed"]
-        return per_seed * task.seeds, False
+        return per_seed * task.seeds, "budget"
     if task.name == "discriminate":
-        return params.discriminator.steps / GUESS_UPDATES_PER_S["discriminator"] * task.seeds, False
+        return params.discriminator.steps / GUESS_UPDATES_PER_S["discriminator"] * task.seeds, "budget"
     if task.name in ("online", "dynamics"):
-        return GUESS_SECONDS[f"{task.name}_per_seed"] * task.seeds, False
-    return GUESS_SECONDS[task.name], False
+        return GUESS_SECONDS[f"{task.name}_per_seed"] * task.seeds, "budget"
+    return GUESS_SECONDS[task.name], "budget"
 
 
 def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> str:
@@ -236,15 +241,16 @@ def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> s
         counts = groups.setdefault((c.kind, c.data.env_id), [0, 0])
         counts[c.key in missing] += 1
     lines += [f"{k:<14} {e:<16} {d:>4}  {m:>7}" for (k, e), (d, m) in groups.items()]
-    total, guessed = 0.0, 0
+    total, sources = 0.0, collections.Counter()
     for task in work.tasks:
-        seconds, measured = estimate_seconds(task, params, costs)
+        seconds, source = estimate_seconds(task, params, costs)
         total += seconds
-        guessed += not measured
+        sources[source] += 1
     lines.append(
         f"{len(work.cells) - len(work.missing)} / {len(work.cells)} cells done; the rest is {len(work.tasks)} "
         f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} workers "
-        f"({guessed} task(s) estimated from the budget, the rest from {len(costs)} measured costs)"
+        f"(estimated from {len(costs)} measured costs: {sources['measured']} task(s) of the same env and method, "
+        f"{sources['other envs']} of the method on other envs, {sources['budget']} from the budget)"
     )
     return "\n".join(lines)
 
