@@ -7,19 +7,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from tqdm import tqdm
 
 from rail.envs import ObservationNoise, d4rl_score, episode_seed
 from rail.evaluation import Estimator, EstimatorSpec
-from rail.methods.online import Learner, Transition
+from rail.methods.online import Act, Learner, Transition
 from rail.models.nets import Discriminator, GaussianPolicy
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
 from rail.online.shift import ShiftScorer, UpdateTimeManager
-
-Act = Literal["sample", "mean"]
 
 
 class RunRecorder(Protocol):

@@ -164,7 +164,7 @@ def build_run(
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
-        act=act_of(run.method, cfg.act),  # type: ignore[arg-type]
+        act=act_of(run.method, cfg.act),
         env_id=run.env_id,
         estimator=estimator,
     )

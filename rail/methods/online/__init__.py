@@ -20,11 +20,13 @@ import importlib
 import pkgutil
 from dataclasses import dataclass
 from types import ModuleType
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol, get_args
 
 import numpy as np
 
 from rail.errors import RailError
+
+Act = Literal["sample", "mean"]  # a ~ π(·|s), or μ(s)
 
 if TYPE_CHECKING:
     from rail.config import OnlineConfig
@@ -109,9 +111,12 @@ def start_method(name: str) -> str:
     return getattr(method_module(name), "START", DEFAULT_START)
 
 
-def act_of(name: str, default: str) -> str:
+def act_of(name: str, default: Act) -> Act:
     """How the method's policy acts: its own `ACT`, else `default` (params.yaml `online.act`)."""
-    return getattr(method_module(name), "ACT", default)
+    act = getattr(method_module(name), "ACT", default)
+    if act not in get_args(Act):
+        raise RailError(f"online method {name!r}: ACT = {act!r}, not one of {get_args(Act)}")
+    return act
 
 
 def is_frozen(name: str) -> bool:
