@@ -88,6 +88,7 @@ def _paper(args: argparse.Namespace) -> str:
         executor=args.executor,
         envs=args.envs.split(",") if args.envs else None,
         methods=args.methods.split(",") if args.methods else None,
+        workers=args.workers,
         plan_only=args.plan,
         report_only=args.report_only,
     )
@@ -189,6 +190,11 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--methods",
         help="only these offline rows of paper.yaml (and its reference row; its other cells still run), comma-separated",
+    )
+    paper.add_argument(
+        "--workers",
+        type=int,
+        help="cores of this machine to use (default: all); a cluster at RAY_ADDRESS uses its own",
     )
     paper.add_argument("--plan", action="store_true", help="print done / missing cells and the time left")
     paper.add_argument("--report-only", action="store_true", help="write the report from stored cells")

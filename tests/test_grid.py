@@ -256,3 +256,8 @@ def test_paper_subsets_keep_the_reference_row_and_refuse_unknown_names(
     assert "Hopper-v5" in text and "Walker2d-v5" not in text  # only that env's cells are planned
     with pytest.raises(RailError, match="--methods nope: not in"):
         run_paper(params, str(REPO / "paper.yaml"), envs=None, methods=["nope"], **kw)
+    assert "h on 1 worker (" in run_paper(
+        params, str(REPO / "paper.yaml"), envs=None, methods=None, workers=1, **kw
+    )
+    with pytest.raises(RailError, match="--workers 0: must be at least 1"):
+        run_paper(params, str(REPO / "paper.yaml"), envs=None, methods=None, workers=0, **kw)

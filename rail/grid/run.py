@@ -248,7 +248,7 @@ def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> s
         sources[source] += 1
     lines.append(
         f"{len(work.cells) - len(work.missing)} / {len(work.cells)} cells done; the rest is {len(work.tasks)} "
-        f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} workers "
+        f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} worker{'s' * (workers != 1)} "
         f"(estimated from {len(costs)} measured costs: {sources['measured']} task(s) of the same env and method, "
         f"{sources['other envs']} of the method on other envs, {sources['budget']} from the budget)"
     )

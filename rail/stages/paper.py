@@ -22,6 +22,7 @@ def run_paper(
     executor: str,
     envs: list[str] | None,
     methods: list[str] | None,
+    workers: int | None = None,
     plan_only: bool,
     report_only: bool,
 ) -> str:
@@ -29,12 +30,14 @@ def run_paper(
     paper = load_paper(paper_path)
     todo = _restrict(paper, paper_path, envs, methods)
     store = ResultStore(Path(paper.results))
-    workers = default_workers()
+    if workers is not None and workers < 1:
+        raise RailError(f"--workers {workers}: must be at least 1")
+    workers = workers or default_workers()
     if plan_only:
         return plan_text(plan(todo, params, store), params, store, workers)
     computed = 0
     if not report_only:
-        runner = make_executor(executor)  # type: ignore[arg-type]
+        runner = make_executor(executor, num_cpus=workers)  # type: ignore[arg-type]
         try:
             threads = workers if runner.name == "local" else 1  # Ray runs one 1-CPU task per core
             computed = len(run_grid(todo, params, runner, threads=threads).missing)
