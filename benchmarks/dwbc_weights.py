@@ -1,7 +1,8 @@
 """Probe (issue 13): where DWBC's policy weight goes, per supplementary tier, and whether that explains a seed's
 score. Trains one of the paper grid's DWBC seed blocks exactly as `rail paper` does (same cell, same data,
-evaluated under the protocol), keeps its discriminator, and reports per seed: the σ = 0 score, d and the policy
-weight on D_E and on each tier of D_O (the training rows, the final policy's log π as the discriminator's input).
+evaluated under the protocol), keeps its discriminator, and reports per seed: the scores, d and the policy
+weight on D_E, on each tier of D_O and on D_O's episodes by their score (training rows; the final policy's
+log π as the discriminator's input). The models go to `--out`.pt.
 
     .venv/bin/python benchmarks/dwbc_weights.py [--env Walker2d-v5] [--block 0] [--d-update-every N]
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -22,8 +24,12 @@ import torch
 
 import rail.methods.offline.dwbc as dwbc
 from rail.config import load_params
+from rail.data.dataset import read_dataset
+from rail.envs import d4rl_score
 from rail.grid import tasks
 from rail.grid.spec import load_paper, paper_cells
+
+SCORE_BANDS = [-np.inf, 25, 50, 75, np.inf]  # D4RL score bands of D_O's episodes (0 random, 100 expert)
 
 
 def grid_cell(env_id: str, block: int, d_update_every: int | None, smoke: bool) -> Any:
@@ -41,27 +47,48 @@ def grid_cell(env_id: str, block: int, d_update_every: int | None, smoke: bool) 
     return cell
 
 
-def tier_report(train: Any, policy: Any, disc: dwbc.PUDiscriminator, s: dwbc.Settings) -> dict:
-    """Per seed and tier (expert = D_E): mean d, the share of rows weighted 0, and the share of L_π's weight."""
-    data, rows = train.data, train.train
-    out: dict[str, dict[str, list[float]]] = {}
-    weights = {}
+def episode_scores(data: Any) -> np.ndarray:
+    """Each row's episode D4RL score, from the tiers' rewards (read in load_offline's order)."""
+    reward = np.concatenate([read_dataset(data.folder, tier)[0].reward for tier in data.tiers])
+    returns = np.bincount(data.episode, weights=reward)
+    return d4rl_score(data.env_id, returns)[data.episode]
+
+
+def row_weights(train: Any, policy: Any, disc: dwbc.PUDiscriminator, s: dwbc.Settings) -> tuple:
+    """d and L_π's weight of every training row, per seed (N, rows); a D_O row's weight counts 1/|D_O| of
+    the D_O mean and a D_E row's 1/|D_E| of the D_E mean, as L_π averages each side over its own batch."""
+    data, rows = train.data, np.flatnonzero(train.train)
+    expert = data.is_expert[rows]
     with torch.no_grad():
-        for t, name in enumerate(data.tiers):
-            idx = np.flatnonzero(rows & (data.tier == t))
-            obs = torch.as_tensor(data.obs[idx]).expand(disc.sa.n_models, -1, -1)
-            act = torch.as_tensor(data.action[idx]).expand(disc.sa.n_models, -1, -1)
-            lp = dwbc.log_pi_dims(policy, obs, act)
-            d = disc(policy.z(obs), act, dwbc.rescale_log_pi(lp, s.log_pi_min, s.log_pi_max))
-            w_e, w_o = dwbc.policy_weights(d, d, alpha=s.alpha, eta=s.eta, accept_d=s.accept_d)
-            # L_π averages each side over its own batch: a D_O row's weight counts 1/|D_O| of the D_O mean
-            w = w_e / len(idx) if t == 0 else w_o / int((rows & ~data.is_expert).sum())
-            weights[name] = w.sum(-1)
-            out[name] = {"d": d.mean(-1).tolist(), "zero": (w_o == 0).float().mean(-1).tolist()}
-    total = sum(weights.values())
-    for name, w in weights.items():
-        out[name]["weight_share"] = (w / total).tolist()
-    return out
+        obs = torch.as_tensor(data.obs[rows]).expand(disc.sa.n_models, -1, -1)
+        act = torch.as_tensor(data.action[rows]).expand(disc.sa.n_models, -1, -1)
+        lp = dwbc.log_pi_dims(policy, obs, act)
+        d = disc(policy.z(obs), act, dwbc.rescale_log_pi(lp, s.log_pi_min, s.log_pi_max))
+        w_e, w_o = dwbc.policy_weights(d, d, alpha=s.alpha, eta=s.eta, accept_d=s.accept_d)
+    w = torch.where(torch.as_tensor(expert), w_e / expert.sum(), w_o / (~expert).sum())
+    return rows, d.numpy(), w.numpy(), (w_o == 0).numpy()
+
+
+def group_report(train: Any, policy: Any, disc: dwbc.PUDiscriminator, s: dwbc.Settings) -> dict:
+    """Per seed, for each tier and each band of D_O's episode scores: mean d, the share of rows weighted 0,
+    and the share of L_π's total weight."""
+    rows, d, w, zero = row_weights(train, policy, disc, s)
+    data = train.data
+    tier, score = data.tier[rows], episode_scores(data)[rows]
+    groups = {name: tier == t for t, name in enumerate(data.tiers)}
+    for lo, hi in itertools.pairwise(SCORE_BANDS):
+        groups[f"D_O episodes scoring [{lo}, {hi})"] = (tier > 0) & (score >= lo) & (score < hi)
+    total = w.sum(-1)
+    return {
+        name: {
+            "rows": int(mask.sum()),
+            "d": d[:, mask].mean(-1).tolist(),
+            "zero": zero[:, mask].mean(-1).tolist(),
+            "weight_share": (w[:, mask].sum(-1) / total).tolist(),
+        }
+        for name, mask in groups.items()
+        if mask.any()
+    }
 
 
 def main() -> None:
@@ -97,10 +124,11 @@ def main() -> None:
     report |= {
         "final": result.stored["final"],
         "scores": scores,
-        "tiers": tier_report(train, policy, captured[-1], tasks._options(cell) or dwbc.Settings()),
+        "groups": group_report(train, policy, captured[-1], tasks._options(cell) or dwbc.Settings()),
     }
     Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report["tiers"], indent=1))
+    torch.save({"policy": policy.state_dict(), "discriminator": captured[-1].state_dict()}, f"{args.out}.pt")
+    print(json.dumps(report["groups"], indent=1))
     print(scores)
 
 

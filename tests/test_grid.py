@@ -167,7 +167,7 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     coverage = json.loads((tmp_path / "metrics" / "coverage.json").read_text())
     assert len(coverage["raw"]["Hopper-v5"]["ME"]["sigma=0.05"]["per_seed"]) == 4
     figure = reports / "paper" / "discriminator.png"
-    assert figure.exists()
+    assert figure.exists() and "| Hopper-v5 | 3 (" in text  # the figure's numbers, D_E = 3 episodes
     sizes = dataclasses.replace(paper.discriminator_sizes, expert_episodes=[])  # a grid without that figure
     write_paper_report(dataclasses.replace(paper, discriminator_sizes=sizes), params, reports, tmp_path / "m")
     assert not figure.exists() and "## Regulariser" in (reports / "paper.md").read_text()

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import EngFormatter, MaxNLocator
 
 from rail import stats
 from rail.config import Params
@@ -391,38 +391,78 @@ def tsne_figure(grid: Grid, path: Path) -> int:
 
 
 def discriminator_figure(grid: Grid, path: Path) -> int:
+    """One row per env with any stored curve, one column per D_E size; returns the number of curves."""
     sizes = grid.paper.discriminator_sizes
-    panels = 0
-    if not sizes.expert_episodes:  # a grid without the figure's cells
+    curves = _size_results(grid)
+    envs = [e for e in grid.paper.envs if any(key[0] == e for key in curves)]
+    if not envs:  # no empty figure beside a report that says "none yet"
         path.unlink(missing_ok=True)
-        return panels
-    fig = Figure(figsize=(4.5 * len(sizes.expert_episodes), 3.4 * len(grid.paper.envs)), layout="constrained")
-    axes = fig.subplots(len(grid.paper.envs), len(sizes.expert_episodes), squeeze=False)
-    for r, env_id in enumerate(grid.paper.envs):
-        for c, episodes in enumerate(sizes.expert_episodes):
-            ax = axes[r][c]
-            data = data_spec(grid.params, env_id, expert_episodes=episodes)
-            rows = ""
+        return 0
+    columns = sizes.expert_episodes
+    fig = Figure(figsize=(4.5 * len(columns), 3.4 * len(envs)), layout="constrained")
+    axes = fig.subplots(len(envs), len(columns), squeeze=False)
+    for r, env_id in enumerate(envs):
+        for c, episodes in enumerate(columns):
+            ax, rows = axes[r][c], ""
             for method in sizes.methods:
-                result = grid.store.load(discriminator_cell(grid.params, data, method, tuple(sizes.seeds)))
+                result = curves.get((env_id, episodes, method))
                 if result is None:
                     continue
                 log = result["log"]
-                if "expert_train_rows" in result:
-                    rows = f" ({result['expert_train_rows']:,} in training)"
+                rows = (
+                    f" ({result['expert_train_rows']:,} in training)"
+                    if "expert_train_rows" in result
+                    else rows
+                )
                 ax.plot([x["step"] for x in log], [x["disc_loss_held_out"] for x in log], label=method)
-                panels += 1
             ax.set(title=f"{env_id}, D_E = {episodes} episodes{rows}", xlabel="discriminator step")
             ax.set_ylabel("held-out L_disc")
+            if not ax.lines:
+                ax.text(0.5, 0.5, "not computed yet", ha="center", va="center", transform=ax.transAxes)
+                ax.set(xticks=[], yticks=[])
+                continue
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
             ax.grid(alpha=0.3)
-            if ax.lines:
-                ax.legend()
+            ax.legend()
     fig.suptitle(f"Discriminator held-out loss (mean of seeds {sizes.seeds}), D_S fixed")
-    if panels:  # no empty figure beside a report that says "none yet"
-        save_figure(fig, path)
-    else:
-        path.unlink(missing_ok=True)
-    return panels
+    save_figure(fig, path)
+    return len(curves)
+
+
+def discriminator_table(grid: Grid) -> str:
+    """The figure's numbers: held-out L_disc at the first and last log and at its minimum, per curve."""
+    rows = []
+    for (env_id, episodes, method), result in _size_results(grid).items():
+        losses = [x["disc_loss_held_out"] for x in result["log"]]
+        best = int(np.argmin(losses))
+        rows.append(
+            [
+                env_id,
+                f"{episodes} ({result.get('expert_train_rows', 0):,})",
+                method,
+                f"{losses[0]:.3f}",
+                f"{losses[best]:.3f} (step {result['log'][best]['step']:,})",
+                f"{losses[-1]:.3f}",
+            ]
+        )
+    if not rows:
+        return ""
+    header = ["env", "D_E episodes (training rows)", "method", "first", "lowest", "last"]
+    return "Held-out L_disc, mean of the seeds:\n\n" + markdown_table(header, rows)
+
+
+def _size_results(grid: Grid) -> dict[tuple[str, int, str], dict[str, Any]]:
+    """The stored discriminator-size cells, by (env, D_E episodes, method)."""
+    sizes = grid.paper.discriminator_sizes
+    results = {}
+    for env_id in grid.paper.envs:
+        for episodes in sizes.expert_episodes:
+            data = data_spec(grid.params, env_id, expert_episodes=episodes)
+            for method in sizes.methods:
+                result = grid.store.load(discriminator_cell(grid.params, data, method, tuple(sizes.seeds)))
+                if result is not None:
+                    results[(env_id, episodes, method)] = result
+    return results
 
 
 def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]) -> str:
@@ -619,7 +659,11 @@ def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metric
     parts.append(
         "## Figures\n\n"
         + ("![t-SNE](paper/tsne.png)\n\n" if n_tsne else "t-SNE: no cell computed yet.\n\n")
-        + ("![discriminator](paper/discriminator.png)\n" if n_disc else "Discriminator sizes: none yet.\n")
+        + (
+            "![discriminator](paper/discriminator.png)\n\n" + discriminator_table(grid)
+            if n_disc
+            else "Discriminator sizes: none yet.\n"
+        )
     )
     online: dict[str, Any] = {}
     for space in paper.online.noise_spaces:
