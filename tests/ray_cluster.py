@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -112,13 +113,36 @@ def _stop(nodes: list[tuple[subprocess.Popen[bytes], Path]], timeout: float = 30
 
 
 @contextlib.contextmanager
+def _environ(values: dict[str, str]) -> Iterator[None]:
+    """This process's environment with `values` set, restored after."""
+    before = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
 def two_node_cluster(num_cpus: int = 1, timeout: float = 60) -> Iterator[str]:
     """Start a head and a second node of `num_cpus` CPUs each; yield the head's address; stop both."""
     # short: Ray's unix sockets live under it, and a socket path has at most 107 bytes
     root = Path(tempfile.mkdtemp(prefix="rail-ray-"))
     port = _free_port(HEAD_IP)
     address = f"{HEAD_IP}:{port}"
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}
+    # Ray's token authentication is on by default: the nodes and this driver share a token of the test's own
+    # (a machine without ~/.ray/auth_token would otherwise refuse `ray start`)
+    token = {"RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    env = {
+        **os.environ,
+        **token,
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0",
+    }
     env.pop("RAY_ADDRESS", None)
     common = ["--block", "--disable-usage-stats", "--num-cpus", str(num_cpus)]
     common += ["--object-store-memory", str(100 * 2**20)]  # 100 MiB of /dev/shm per node, not 30% of the RAM
@@ -131,8 +155,9 @@ def two_node_cluster(num_cpus: int = 1, timeout: float = 60) -> Iterator[str]:
         for name, args in (("head", head), ("node2", second)):
             agent = ["--dashboard-agent-listen-port", str(_free_port(HEAD_IP))]
             nodes.append(_start(name, root, [*args, *agent, *common], env))
-        _wait_for_cluster(address, len(nodes), nodes, timeout)
-        yield address
+        with _environ(token):
+            _wait_for_cluster(address, len(nodes), nodes, timeout)
+            yield address
     finally:
         try:
             _stop(nodes)

@@ -403,17 +403,14 @@ def discriminator_figure(grid: Grid, path: Path) -> int:
     axes = fig.subplots(len(envs), len(columns), squeeze=False)
     for r, env_id in enumerate(envs):
         for c, episodes in enumerate(columns):
-            ax, rows = axes[r][c], ""
-            for method in sizes.methods:
-                result = curves.get((env_id, episodes, method))
-                if result is None:
-                    continue
+            ax = axes[r][c]
+            panel = [(m, curves[key]) for m in sizes.methods if (key := (env_id, episodes, m)) in curves]
+            rows = next(
+                (f" ({x['expert_train_rows']:,} in training)" for _, x in panel if "expert_train_rows" in x),
+                "",
+            )
+            for method, result in panel:
                 log = result["log"]
-                rows = (
-                    f" ({result['expert_train_rows']:,} in training)"
-                    if "expert_train_rows" in result
-                    else rows
-                )
                 ax.plot([x["step"] for x in log], [x["disc_loss_held_out"] for x in log], label=method)
             ax.set(title=f"{env_id}, D_E = {episodes} episodes{rows}", xlabel="discriminator step")
             ax.set_ylabel("held-out L_disc")
