@@ -22,6 +22,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from unittest import mock
 
 import psutil
 
@@ -113,21 +114,6 @@ def _stop(nodes: list[tuple[subprocess.Popen[bytes], Path]], timeout: float = 30
 
 
 @contextlib.contextmanager
-def _environ(values: dict[str, str]) -> Iterator[None]:
-    """This process's environment with `values` set, restored after."""
-    before = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in before.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-@contextlib.contextmanager
 def two_node_cluster(num_cpus: int = 1, timeout: float = 60) -> Iterator[str]:
     """Start a head and a second node of `num_cpus` CPUs each; yield the head's address; stop both."""
     # short: Ray's unix sockets live under it, and a socket path has at most 107 bytes
@@ -155,7 +141,7 @@ def two_node_cluster(num_cpus: int = 1, timeout: float = 60) -> Iterator[str]:
         for name, args in (("head", head), ("node2", second)):
             agent = ["--dashboard-agent-listen-port", str(_free_port(HEAD_IP))]
             nodes.append(_start(name, root, [*args, *agent, *common], env))
-        with _environ(token):
+        with mock.patch.dict(os.environ, token):
             _wait_for_cluster(address, len(nodes), nodes, timeout)
             yield address
     finally:

@@ -390,10 +390,9 @@ def tsne_figure(grid: Grid, path: Path) -> int:
     return len(envs)
 
 
-def discriminator_figure(grid: Grid, path: Path) -> int:
+def discriminator_figure(grid: Grid, curves: dict[tuple[str, int, str], dict[str, Any]], path: Path) -> int:
     """One row per env with any stored curve, one column per D_E size; returns the number of curves."""
     sizes = grid.paper.discriminator_sizes
-    curves = _size_results(grid)
     envs = [e for e in grid.paper.envs if any(key[0] == e for key in curves)]
     if not envs:  # no empty figure beside a report that says "none yet"
         path.unlink(missing_ok=True)
@@ -426,10 +425,10 @@ def discriminator_figure(grid: Grid, path: Path) -> int:
     return len(curves)
 
 
-def discriminator_table(grid: Grid) -> str:
+def discriminator_table(curves: dict[tuple[str, int, str], dict[str, Any]]) -> str:
     """The figure's numbers: held-out L_disc at the first and last log and at its minimum, per curve."""
     rows = []
-    for (env_id, episodes, method), result in _size_results(grid).items():
+    for (env_id, episodes, method), result in curves.items():
         losses = [x["disc_loss_held_out"] for x in result["log"]]
         best = int(np.argmin(losses))
         rows.append(
@@ -652,12 +651,13 @@ def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metric
     parts.append("## Coverage of the supplementary data\n\n" + coverage_section(grid, coverage))
     figures = reports / "paper"
     n_tsne = tsne_figure(grid, figures / "tsne.png")
-    n_disc = discriminator_figure(grid, figures / "discriminator.png")
+    curves = _size_results(grid)
+    n_disc = discriminator_figure(grid, curves, figures / "discriminator.png")
     parts.append(
         "## Figures\n\n"
         + ("![t-SNE](paper/tsne.png)\n\n" if n_tsne else "t-SNE: no cell computed yet.\n\n")
         + (
-            "![discriminator](paper/discriminator.png)\n\n" + discriminator_table(grid)
+            "![discriminator](paper/discriminator.png)\n\n" + discriminator_table(curves)
             if n_disc
             else "Discriminator sizes: none yet.\n"
         )
