@@ -4,10 +4,13 @@ evaluated under the protocol), keeps its discriminator, and reports per seed: th
 weight on D_E, on each tier of D_O and on D_O's episodes by their score (training rows; the final policy's
 log π as the discriminator's input). The models go to `--out`.pt.
 
-    .venv/bin/python benchmarks/dwbc_weights.py [--env Walker2d-v5] [--block 0] [--d-update-every N]
+    .venv/bin/python benchmarks/dwbc_weights.py [--env Walker2d-v5] [--block 0] [--set NAME=VALUE ...]
+        [--drop-supp-scoring-above SCORE]
 
-`--d-update-every` overrides DWBC's discriminator interval (100, the reference's; 6 gives the reference's 5 000
-discriminator updates within the project's 30k steps, see docs/baselines/dwbc.md). Writes `--out` (JSON).
+`--set` overrides one of DWBC's settings (`methods.dwbc` in params.yaml), e.g. `--set d_update_every=6` (the
+reference's 5 000 discriminator updates within the project's 30k steps) or `--set lr=5e-4 --set weight_decay=0`
+(the other methods' optimiser); see docs/baselines/dwbc.md. `--drop-supp-scoring-above` leaves D_O's episodes
+scoring at least SCORE out of training. Writes `--out` (JSON).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import yaml
 
 import rail.methods.offline.dwbc as dwbc
 from rail.config import load_params
@@ -32,13 +36,13 @@ from rail.grid.spec import load_paper, paper_cells
 SCORE_BANDS = [-np.inf, 25, 50, 75, np.inf]  # D4RL score bands of D_O's episodes (0 random, 100 expert)
 
 
-def grid_cell(env_id: str, block: int, d_update_every: int | None, smoke: bool) -> Any:
+def grid_cell(env_id: str, block: int, overrides: dict[str, Any], smoke: bool) -> Any:
     paper, params = load_paper("paper.yaml"), load_params()
     cells = [c for c in paper_cells(paper, params) if c.kind == "offline" and c.method == "dwbc"]
     cells = [c for c in cells if c.data.env_id == env_id and c.data.name == ""]
     cell = cells[block]
-    if d_update_every is not None:
-        method = {**cell.settings.get("method", {}), "d_update_every": d_update_every}
+    if overrides:
+        method = {**cell.settings.get("method", {}), **overrides}
         cell = dataclasses.replace(cell, settings={**cell.settings, "method": method})
     if smoke:  # a quick check of this script: a few steps, one evaluation episode
         policy = {**cell.settings["policy"], "steps": 200, "log_every": 100}
@@ -52,6 +56,29 @@ def episode_scores(data: Any) -> np.ndarray:
     reward = np.concatenate([read_dataset(data.folder, tier)[0].reward for tier in data.tiers])
     returns = np.bincount(data.episode, weights=reward)
     return d4rl_score(data.env_id, returns)[data.episode]
+
+
+def setting(text: str) -> tuple[str, Any]:
+    """NAME=VALUE of `--set`: the value a number where it reads as one (YAML 1.1 reads 5e-4 as a string),
+    else YAML (true, a list)."""
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected NAME=VALUE, e.g. lr=5e-4")
+    for number in (int, float):
+        try:
+            return name, number(value)
+        except ValueError:
+            pass
+    return name, yaml.safe_load(value)
+
+
+def drop_supplementary(train: Any, min_score: float) -> tuple[Any, int]:
+    """The training set with D_O's rows of episodes scoring >= min_score left out (marked held out), and
+    how many rows that is."""
+    data = train.data
+    drop = ~data.is_expert & (episode_scores(data) >= min_score) & train.train
+    density = dataclasses.replace(train.density, holdout=train.density.holdout | drop)
+    return dataclasses.replace(train, density=density), int(drop.sum())
 
 
 def row_weights(train: Any, policy: Any, disc: dwbc.PUDiscriminator, s: dwbc.Settings) -> tuple:
@@ -95,12 +122,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default="Walker2d-v5")
     parser.add_argument("--block", type=int, default=0, help="the cell's seed block (0: seeds 0-4)")
-    parser.add_argument("--d-update-every", type=int, default=None)
+    parser.add_argument("--set", type=setting, action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--drop-supp-scoring-above", type=float, default=None, metavar="SCORE")
     parser.add_argument("--smoke", action="store_true", help="200 steps, 1 episode: checks the script")
     parser.add_argument("--cache", default="data/grid")
     parser.add_argument("--out", default="/tmp/dwbc_weights.json")
     args = parser.parse_args()
-    cell = grid_cell(args.env, args.block, args.d_update_every, args.smoke)
+    cell = grid_cell(args.env, args.block, dict(args.set), args.smoke)
     captured: list[dwbc.PUDiscriminator] = []
     original = dwbc.PUDiscriminator
 
@@ -111,9 +139,12 @@ def main() -> None:
 
     dwbc.PUDiscriminator = Kept
     torch.set_num_threads(1)
-    prepared = tasks.Timed(tasks.prepare(cell.data, args.cache), 0.0, "")
+    train, dropped = tasks.prepare(cell.data, args.cache).carry, 0
+    if args.drop_supp_scoring_above is not None:
+        train, dropped = drop_supplementary(train, args.drop_supp_scoring_above)
+    prepared = tasks.Timed(tasks.Output(None, train), 0.0, "")
     result = tasks.offline(cell, prepared)
-    train, policy = prepared.value.carry, result.carry.policy
+    policy = result.carry.policy
     evaluation = result.stored["evaluation"]
     scores = {
         f"{space} {sigma}": np.mean(v["scores"], -1).round(1).tolist()
@@ -121,6 +152,7 @@ def main() -> None:
         for sigma, v in by.items()
     }
     report = {"cell": cell.label, "seeds": list(cell.seeds), "settings": cell.settings.get("method", {})}
+    report |= {"dropped_supp_rows": dropped}
     report |= {
         "final": result.stored["final"],
         "scores": scores,

@@ -414,8 +414,7 @@ def discriminator_figure(grid: Grid, curves: dict[tuple[str, int, str], dict[str
             ax.set(title=f"{env_id}, D_E = {episodes} episodes{rows}", xlabel="discriminator step")
             ax.set_ylabel("held-out L_disc")
             if not ax.lines:
-                ax.text(0.5, 0.5, "not computed yet", ha="center", va="center", transform=ax.transAxes)
-                ax.set(xticks=[], yticks=[])
+                _not_computed(ax)
                 continue
             ax.xaxis.set_major_formatter(EngFormatter(sep=""))
             ax.grid(alpha=0.3)
@@ -423,6 +422,12 @@ def discriminator_figure(grid: Grid, curves: dict[tuple[str, int, str], dict[str
     fig.suptitle(f"Discriminator held-out loss (mean of seeds {sizes.seeds}), D_S fixed")
     save_figure(fig, path)
     return len(curves)
+
+
+def _not_computed(ax: Any) -> None:
+    """A panel of a figure's grid whose cells have no result yet: says so instead of empty axes."""
+    ax.text(0.5, 0.5, "not computed yet", ha="center", va="center", transform=ax.transAxes)
+    ax.set(xticks=[], yticks=[])
 
 
 def discriminator_table(curves: dict[tuple[str, int, str], dict[str, Any]]) -> str:
@@ -626,6 +631,11 @@ def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path:
         ax.set(title=title, xlabel="episode", ylabel="D4RL score")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
+    for r, env_id in enumerate(envs):
+        for c, sigma in enumerate(sigmas):
+            if (env_id, sigma) not in curves:
+                axes[r][c].set(title=f"{env_id}, σ = {sigma:g}")
+                _not_computed(axes[r][c])
     # one legend for every panel, below them: inside a panel it hides the curves
     handles = {h.get_label(): h for ax in axes.flat for h in ax.get_lines()}
     fig.legend(handles.values(), handles.keys(), loc="outside lower center", ncols=min(len(handles), 6))
