@@ -118,7 +118,12 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     files = {c.key: store.path(c).read_bytes() for c in first.cells}
     lost = next(c for c in first.cells if c.kind == "offline" and c.method == "rail")
     store.path(lost).unlink()  # as if the grid had stopped before this cell
-    assert "26 / 27 cells done" in plan_text(plan(paper, params, store), params, store, workers=2)
+    text = plan_text(plan(paper, params, store), params, store, workers=2)
+    assert "26 / 27 cells done" in text
+    # what is left, by env, task and method: the lost cell's training, its data set and its discriminator
+    left = text.split("the dearest left, by env, task and method:\n")[1].splitlines()[:-1]
+    assert sorted(line.split()[1] for line in left) == ["discriminate", "offline", "prepare"]
+    assert any(f"{lost.data.env_id}" in line and "offline rail " in line for line in left)
     lines: list[str] = []
     second = run_grid(paper, params, LocalExecutor(), log=lines.append)
     assert [c.key for c in second.missing] == [lost.key]

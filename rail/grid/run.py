@@ -231,6 +231,9 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
     return GUESS_SECONDS[task.name], "budget"
 
 
+PLAN_ROWS = 12  # env × method rows `--plan` lists
+
+
 def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> str:
     """`rail paper --plan`: done / missing cells per kind and env, and the estimated time of the rest."""
     costs = store.costs()
@@ -242,10 +245,23 @@ def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> s
         counts[c.key in missing] += 1
     lines += [f"{k:<14} {e:<16} {d:>4}  {m:>7}" for (k, e), (d, m) in groups.items()]
     total, sources = 0.0, collections.Counter()
+    left_by: dict[tuple[str, str], list[float]] = {}  # (env, "task method") -> [tasks, seconds]
     for task in work.tasks:
         seconds, source = estimate_seconds(task, params, costs)
         total += seconds
         sources[source] += 1
+        left = left_by.setdefault((task.env_id, f"{task.name} {task.method}".strip()), [0, 0.0])
+        left[0] += 1
+        left[1] += seconds
+    if left_by:  # what to choose the next sitting's subset from, dearest first
+        rows = sorted(left_by.items(), key=lambda kv: -kv[1][1])
+        lines.append("the dearest left, by env, task and method:")
+        lines += [
+            f"  {e:<16} {m:<34} {n:>4} task(s) {s / 3600:5.1f} CPU-h" for (e, m), (n, s) in rows[:PLAN_ROWS]
+        ]
+        if len(rows) > PLAN_ROWS:
+            rest = sum(s for _, (_, s) in rows[PLAN_ROWS:])
+            lines.append(f"  and {len(rows) - PLAN_ROWS} more, {rest / 3600:.1f} CPU-h")
     lines.append(
         f"{len(work.cells) - len(work.missing)} / {len(work.cells)} cells done; the rest is {len(work.tasks)} "
         f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} worker{'s' * (workers != 1)} "
