@@ -152,8 +152,8 @@ def main() -> None:
         for sigma, v in by.items()
     }
     report = {"cell": cell.label, "seeds": list(cell.seeds), "settings": cell.settings.get("method", {})}
-    report |= {"dropped_supp_rows": dropped}
     report |= {
+        "dropped_supp_rows": dropped,
         "final": result.stored["final"],
         "scores": scores,
         "groups": group_report(train, policy, captured[-1], tasks._options(cell) or dwbc.Settings()),
