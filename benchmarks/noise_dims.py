@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from rail.config import load_params
@@ -31,8 +32,7 @@ def grid_folder(env_id: str, cache: str) -> Path:
     return Path(cache) / spec.key / env_id
 
 
-def episode_return(env_id: str, policy: Policy, scale: np.ndarray, episode: int) -> float:
-    env = make_env(env_id)
+def episode_return(env: gym.Env, policy: Policy, scale: np.ndarray, episode: int) -> float:
     rng = np.random.default_rng(episode_seed(0, "noise-dims/noise", episode))
     obs, _ = env.reset(seed=episode_seed(0, "noise-dims/env", episode))
     total, done, step = 0.0, False, 0
@@ -40,7 +40,6 @@ def episode_return(env_id: str, policy: Policy, scale: np.ndarray, episode: int)
         noisy = obs + scale * rng.standard_normal(obs.shape)
         obs, reward, terminated, truncated, _ = env.step(policy(noisy[None].astype(np.float32), step)[0])
         total, done, step = total + float(reward), terminated or truncated, step + 1
-    env.close()
     return total
 
 
@@ -56,14 +55,16 @@ def main() -> None:
     data = load_offline(folder, args.env)
     std = data.obs[data.is_expert].std(0)
     dims = data.obs.shape[1]
-    rows = {"none": np.zeros(dims), "all": np.ones(dims)} | {f"dim {i}": np.eye(dims)[i] for i in range(dims)}
+    rows = [("none", np.zeros(dims), ""), ("all", np.ones(dims), "")]
+    rows += [(f"dim {i}", np.eye(dims)[i], f"{std[i]:.3f}") for i in range(dims)]
+    env = make_env(args.env)
     print(f"{args.env}, raw σ = {args.sigma}, {args.episodes} episodes; D4RL score of the demonstrator")
     print("noise on   score  per episode            D_E std of the dim")
-    for name, mask in rows.items():
-        returns = [episode_return(args.env, policy, args.sigma * mask, e) for e in range(args.episodes)]
+    for name, mask, dim_std in rows:
+        returns = [episode_return(env, policy, args.sigma * mask, e) for e in range(args.episodes)]
         scores = d4rl_score(args.env, np.array(returns))
-        dim_std = f"{std[int(name[4:])]:.3f}" if name.startswith("dim") else ""
         print(f"{name:9} {scores.mean():6.1f}  {np.round(scores, 1)!s:22} {dim_std}", flush=True)
+    env.close()
 
 
 if __name__ == "__main__":

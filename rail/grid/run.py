@@ -231,7 +231,7 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
     return GUESS_SECONDS[task.name], "budget"
 
 
-PLAN_ROWS = 12  # env × method rows `--plan` lists
+PLAN_ROWS = 12  # (env, task, method) rows `--plan` lists
 
 
 def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> str:
