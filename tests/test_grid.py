@@ -89,7 +89,9 @@ def test_paper_yaml_is_checked(tmp_path: Path) -> None:
     assert load_paper("paper.yaml").seeds == list(range(10))
 
 
-def test_a_task_never_run_on_its_env_is_estimated_from_its_method_on_the_other_envs(tmp_path: Path) -> None:
+def test_a_task_never_run_on_its_env_is_estimated_from_its_method_on_the_other_envs_scaled(
+    tmp_path: Path,
+) -> None:
     params, paper = tiny_params(), tiny_paper(tmp_path / "results")
     work = plan(paper, params, ResultStore(Path(paper.results)))
     task = next(t for t in work.tasks if t.name == "offline")
@@ -106,6 +108,9 @@ def test_a_task_never_run_on_its_env_is_estimated_from_its_method_on_the_other_e
         cost(task.env_id, "x", 1.0),
     ]
     assert estimate_seconds(task, params, elsewhere) == (100.0 * task.seeds, "other envs")
+    # a method measured on both envs says this env costs a quarter of the other: the estimate follows
+    scaled = [*elsewhere, cost(other, "x", 4.0)]
+    assert estimate_seconds(task, params, scaled) == (25.0 * task.seeds, "other envs")
     assert estimate_seconds(task, params, [cost(task.env_id, "x", 1.0)])[1] == "budget"
 
 

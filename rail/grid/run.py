@@ -208,19 +208,42 @@ GUESS_SECONDS = {
 }
 
 
+def median_costs(costs: list[dict[str, Any]], task_name: str) -> dict[tuple[str, str], float]:
+    """(method, env) -> the median measured seconds per seed of the tasks named `task_name`."""
+    per_seed: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+    for c in costs:
+        if c["task"] == task_name:
+            per_seed[c["method"], c["env_id"]].append(c["seconds"] / max(c["seeds"], 1))
+    return {key: statistics.median(values) for key, values in per_seed.items()}
+
+
+def env_cost_ratio(measured: dict[tuple[str, str], float], env_id: str, other: str) -> float:
+    """How many times dearer a task is on `env_id` than on `other`: the median ratio over the methods measured
+    on both (1 where none is). An env's episode length and dims scale every method's cost alike, e.g. a
+    HalfCheetah episode never ends early, so its online runs cost ≈ 4× Hopper's, whose noisy episodes fall."""
+    ratios = [
+        measured[method, env_id] / measured[method, other]
+        for method, env in measured
+        if env == other and (method, env_id) in measured and measured[method, other] > 0
+    ]
+    return statistics.median(ratios) if ratios else 1.0
+
+
 def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) -> tuple[float, str]:
     """(seconds, source): the median measured cost per seed of the same task and method on the same env
-    ("measured"), else on the other envs ("other envs": a method's cost is mostly its own updates, which
-    the budget's one rate for every method misjudges up to 10×, e.g. DWBC's), else from the budget."""
-    for source, same_env in (("measured", True), ("other envs", False)):
-        per_seed = [
-            c["seconds"] / max(c["seeds"], 1)
-            for c in costs
-            if (c["task"], c["method"]) == (task.name, task.method)
-            and (c["env_id"] == task.env_id) == same_env
-        ]
-        if per_seed:
-            return statistics.median(per_seed) * max(task.seeds, 1), source
+    ("measured"), else on each other env scaled by `env_cost_ratio` ("other envs": a method's cost is mostly
+    its own updates, which the budget's one rate for every method misjudges up to 10×, e.g. DWBC's), else from
+    the budget."""
+    measured, seeds = median_costs(costs, task.name), max(task.seeds, 1)
+    if (task.method, task.env_id) in measured:
+        return measured[task.method, task.env_id] * seeds, "measured"
+    elsewhere = [
+        seconds * env_cost_ratio(measured, task.env_id, env)
+        for (method, env), seconds in measured.items()
+        if method == task.method
+    ]
+    if elsewhere:
+        return statistics.median(elsewhere) * seeds, "other envs"
     if task.name == "offline":
         per_seed = params.policy.steps / GUESS_UPDATES_PER_S["policy"] + GUESS_SECONDS["evaluate_per_seed"]
         return per_seed * task.seeds, "budget"
