@@ -531,7 +531,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
                 utm.append(_utm_row(env_id, sigma, runs, score, seconds))
     if not rows:
         return "No online cell computed yet.\n"
-    _online_figure(curves, figure)
+    _online_figure(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
     sigma_s = max(cfg.sigmas)
     text = (
         "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
@@ -612,10 +612,11 @@ def _utm_row(
     ]
 
 
-def _online_figure(curves: dict[tuple[str, float], dict[str, np.ndarray]], path: Path) -> None:
-    """Score over episodes, mean over seeds with a 95% bootstrap band, one panel per env and σ."""
-    envs = sorted({e for e, _ in curves}, key=list(dict.fromkeys(e for e, _ in curves)).index)
-    sigmas = sorted({s for _, s in curves})
+def _online_figure(
+    curves: dict[tuple[str, float], dict[str, np.ndarray]], envs: list[str], sigmas: list[float], path: Path
+) -> None:
+    """Score over episodes, mean over seeds with a 95% bootstrap band, one panel per env and σ of the grid
+    (a panel without a cell says so)."""
     fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)), layout="constrained")
     axes = fig.subplots(len(envs), len(sigmas), squeeze=False)
     colours = {m: f"C{k}" for k, m in enumerate(dict.fromkeys(m for ms in curves.values() for m in ms))}
