@@ -226,3 +226,17 @@ def test_the_pairwise_line_says_which_differences_are_real() -> None:
         "- Hopper-v5, σ = 0.1: real: a > b (9.5), a > c (9.7); within noise (seeds that would resolve it at "
         "this spread): b vs c (≈ 219 seeds)"
     )
+
+
+def test_the_coverage_gain_row_pairs_the_last_set_with_the_first_by_seed() -> None:
+    from rail.grid.report import coverage_gain_row
+
+    by_set = {
+        "ME": {"Hopper-v5": {0: 10.0, 1: 12.0, 2: 11.0}, "Ant-v5": {}},
+        "ME+M": {"Hopper-v5": {0: 0.0, 1: 0.0, 2: 0.0}, "Ant-v5": {}},
+        "ME+M+R": {"Hopper-v5": {0: 5.0, 1: 6.0, 2: 4.0}, "Ant-v5": {0: 1.0}},
+    }
+    label, hopper, ant = coverage_gain_row(by_set, ["Hopper-v5", "Ant-v5"])
+    assert label == "ME+M+R − ME"
+    assert hopper.startswith("-6.0 [") and hopper.endswith("]*")  # −5, −6, −7: every seed lower
+    assert ant == "—"  # one set without the env's cells

@@ -349,12 +349,13 @@ def coverage_section(grid: Grid, metrics: dict[str, Any]) -> str:
     parts = []
     for space in grid.params.evaluate.noise_spaces:
         for sigma, reported in COVERAGE.items():
-            rows = []
+            rows, by_set = [], {}
             for name, tiers in paper.coverage.sets.items():
                 row = [name]
                 for env_id in paper.envs:
                     data = coverage_data(grid.params, env_id, tiers)
                     scores = grid.scores(data, paper.coverage.method).get(space, {}).get(sigma)
+                    by_set.setdefault(name, {})[env_id] = scores or {}
                     if scores:
                         metrics.setdefault(space, {}).setdefault(env_id, {}).setdefault(name, {})[
                             f"sigma={sigma}"
@@ -364,11 +365,27 @@ def coverage_section(grid: Grid, metrics: dict[str, Any]) -> str:
                         f"{_cell_text(scores, n, False)} ({'—' if theirs is None else f'{theirs:.1f}'})"
                     )
                 rows.append(row)
+            if len(by_set) >= 2:
+                rows.append(coverage_gain_row(by_set, paper.envs))
             parts.append(
-                f"`{space}` noise, σ = {sigma:g}: {paper.coverage.method} [95% CI] (paper's RAIL in brackets)"
+                f"`{space}` noise, σ = {sigma:g}: {paper.coverage.method} [95% CI] (paper's RAIL in brackets); "
+                "the last row: the last set minus the first, seed-paired [95% CI], * = excludes 0 "
+                "(the paper: wider coverage, higher score)"
                 f"\n\n" + markdown_table(["supplementary", *paper.envs], rows)
             )
     return "\n".join(parts)
+
+
+def coverage_gain_row(by_set: dict[str, dict[str, Scores]], envs: list[str]) -> list[str]:
+    """The last coverage set's score minus the first's (paper.yaml lists them narrow to wide), per env,
+    seed-paired (same seeds and evaluation episodes)."""
+    names = list(by_set)
+    narrow, wide = names[0], names[-1]
+    row = [f"{wide} − {narrow}"]
+    for env_id in envs:
+        diff = _paired(by_set[wide][env_id], by_set[narrow][env_id])
+        row.append("—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""))
+    return row
 
 
 def tsne_figure(grid: Grid, path: Path) -> int:
