@@ -155,6 +155,11 @@ def best_method(row: dict[str, Scores]) -> str | None:
     return next(iter(best), None)
 
 
+def _diff_text(diff: stats.Interval | None) -> str:
+    """A paired difference as `mean [low, high]`, * where its CI excludes 0; — where there is none."""
+    return "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else "")
+
+
 def _cell_text(scores: Scores | None, n_seeds: int, bold: bool) -> str:
     if not scores:
         return "—"
@@ -384,7 +389,7 @@ def coverage_gain_row(by_set: dict[str, dict[str, Scores]], envs: list[str]) -> 
     row = [f"{wide} − {narrow}"]
     for env_id in envs:
         diff = _paired(by_set[wide][env_id], by_set[narrow][env_id])
-        row.append("—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""))
+        row.append(_diff_text(diff))
     return row
 
 
@@ -521,7 +526,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
                     "updates_per_run": per_run["updates"],
                     "shifted_fraction": shifted,
                 }
-                delta = "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else "")
+                delta = _diff_text(diff)
                 rows.append(
                     [
                         env_id,
@@ -625,7 +630,7 @@ def _utm_row(
         env_id,
         f"{sigma:g}",
         *("—" if c is None else c.text(2) for c in cells),
-        "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else ""),
+        _diff_text(diff),
     ]
 
 
