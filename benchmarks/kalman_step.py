@@ -23,10 +23,10 @@ from rail.methods.offline.bc_kalman import Settings
 from rail.models.dynamics import DynamicsModel
 from rail.models.kalman import (
     KalmanEstimator,
+    LearnedProcess,
+    SimulatorProcess,
     Structure,
-    dynamics_process,
     kinematic_pairs,
-    simulator_process,
 )
 
 
@@ -79,10 +79,10 @@ def main() -> None:
     for n, b in ((1, 1), (10, 10)):
         structure = structure_for(env, n)
         if args.process == "simulator":
-            process = simulator_process(args.env, structure.learned, n)
+            process = SimulatorProcess(args.env, structure.learned, n)
         else:
             model = DynamicsModel(n_models=n, obs_dim=d, act_dim=act, hidden=hidden, seeds=list(range(n)))
-            process = dynamics_process(model, structure.learned)
+            process = LearnedProcess(model, structure.learned)
         kf = KalmanEstimator(structure, process)
         rng = np.random.default_rng(0)
         obs = rng.normal(size=(n, b, d))

@@ -15,17 +15,18 @@ import torch
 
 from rail.errors import RailError
 from rail.evaluation import evaluate_policy
-from rail.models.dynamics import DynamicsModel
+from rail.models.dynamics import DynamicsModel, select_dynamics
 from rail.models.kalman import (
     KalmanEstimator,
     KalmanSpec,
+    LearnedProcess,
+    Process,
     Simulator,
+    SimulatorProcess,
     Structure,
-    dynamics_process,
     kinematic_pairs,
     load_kalman,
     save_kalman,
-    simulator_process,
 )
 from tests.conftest import small_policy
 
@@ -34,8 +35,12 @@ A = np.array([[-OMEGA2 * DT, -DAMPING * DT]])  # ∂Δv/∂(q, v)
 Q_POS, Q_VEL, SIGMA = 1e-6, 4e-4, 0.1
 
 
-def spring(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return x @ A.T, np.broadcast_to(A, (*x.shape[:-1], *A.shape))
+class Spring(Process):
+    def __call__(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return x @ A.T, np.broadcast_to(A, (*x.shape[:-1], *A.shape))
+
+
+spring = Spring()
 
 
 def spring_structure(n_models: int = 1, measured: float = 1.0) -> Structure:
@@ -143,7 +148,7 @@ def test_the_simulators_jacobian_is_its_own_difference_quotient() -> None:
     x, _ = env.reset(seed=0)
     x, a = x[None, None], np.full((1, 1, 3), 0.2)
     dims = np.arange(5, 11)
-    process = simulator_process("Hopper-v5", dims, n_seeds=1)
+    process = SimulatorProcess("Hopper-v5", dims, n_seeds=1)
     delta, jac = process(x, a)
     for j in range(11):
         moved = x.copy()
@@ -179,12 +184,51 @@ def test_the_numpy_process_and_its_jacobian_equal_the_torch_models() -> None:
     dims = np.array([1, 3])
     gen = torch.Generator().manual_seed(0)
     s, a = torch.randn(2, 5, 4, generator=gen), torch.randn(2, 5, 2, generator=gen)
-    delta, jac = dynamics_process(model, dims)(s.double().numpy(), a.double().numpy())
+    delta, jac = LearnedProcess(model, dims)(s.double().numpy(), a.double().numpy())
     with torch.no_grad():
         want_delta = model.residual(s, a)[..., dims]
         want_jac = model.jacobian(s, a)[0][..., dims, :]
     np.testing.assert_allclose(delta, want_delta.numpy(), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(jac, want_jac.numpy(), rtol=1e-4, atol=1e-5)
+    single = LearnedProcess(select_dynamics(model, 1), dims)  # one row: the compiled kernel, in float32
+    for e in range(5):
+        row_delta, row_jac = single.row(s[1, e].double().numpy(), a[1, e].double().numpy())
+        np.testing.assert_allclose(row_delta, delta[1, e], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(row_jac, jac[1, e], rtol=1e-5, atol=1e-6)
+
+
+def test_one_episodes_compiled_step_equals_the_batched_filter() -> None:
+    """The online loop's (1, 1) step runs compiled kernels (the process model in float32); a batch of two rows
+    runs numpy. Row 0 of the batch and the single row agree to float32 rounding, through velocity clips and
+    an ended episode."""
+    model = tiny_dynamics([0])
+    structure = dataclasses.replace(
+        spring_structure(),
+        pos=np.array([0, 2]),
+        vel=np.array([1, 3]),
+        learned=np.array([1, 3]),
+        q_kin=np.array([1e-6, 2e-6]),
+        q_kin_clipped=np.array([1e-3, 2e-3]),
+        v_clip=np.array([np.inf, 60.0]),  # the tiny model moves its velocity by tens per step
+        q_learned=np.array([[4e-4, 3e-4]]),
+        prior_mean=np.zeros(4),
+        prior_var=np.full(4, 1e-2),
+    )
+    rng = np.random.default_rng(0)
+    one = KalmanEstimator(structure, LearnedProcess(model, structure.learned), q_scale=2.0)
+    two = KalmanEstimator(structure, LearnedProcess(model, structure.learned), q_scale=2.0)
+    obs = rng.normal(size=(1, 2, 4))
+    np.testing.assert_array_equal(one.reset(obs[:, :1]), two.reset(obs)[:, :1])
+    clipped = 0
+    for t in range(60):
+        a, obs = rng.normal(size=(1, 2, 2)), rng.normal(size=(1, 2, 4)) * 0.5
+        alive = np.array([[t % 17 != 5, True]])
+        x_one, x_two = one.step(a[:, :1], obs[:, :1], alive[:, :1]), two.step(a, obs, alive)
+        np.testing.assert_allclose(x_one[0, 0], x_two[0, 0], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(one.P[0, 0], two.P[0, 0], rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(one.noise[0, 0], two.noise[0, 0], rtol=1e-5, atol=1e-8)
+        clipped += one.q[0, 0, 2] == 2 * 2e-3
+    assert 0 < clipped < 60  # the clip's branch was taken, and not always
 
 
 def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:

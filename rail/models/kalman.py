@@ -13,8 +13,9 @@ the model exactly as much as it has earned. Batched over (N seeds, B episodes); 
 
 from __future__ import annotations
 
+import abc
 import dataclasses
-from collections.abc import Callable
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,12 +27,23 @@ from rail.data.offline import OfflineData
 from rail.envs import make_env
 from rail.errors import RailError
 from rail.models.dynamics import EPS, DynamicsModel, select_dynamics
+from rail.models.kernels import ekf_row_step, relu_mlp_jacobian_row
 from rail.models.nets import read_model, save_model, write_payload
 
 ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
 
-# (x (N, B, d), a (N, B, act)) -> Δ̂ of the learned dims (N, B, m) and its Jacobian in x (N, B, m, d)
-Process = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+class Process(abc.ABC):
+    """The process model: Δ̂ of the learned dims and its Jacobian in x."""
+
+    @abc.abstractmethod
+    def __call__(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched: x (N, B, d), a (N, B, act) -> (N, B, m), (N, B, m, d)."""
+
+    def row(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One episode's x (d,), a (act,) -> (m,), (m, d): the online loop's case."""
+        delta, jac = self(x[None, None], a[None, None])
+        return delta[0, 0], jac[0, 0]
 
 
 @dataclass(frozen=True)
@@ -84,6 +96,8 @@ class KalmanEstimator:
 
     def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
         """The estimates after `action` led to `obs`; rows where `alive` is False (ended episodes) are kept."""
+        if self.x.shape[:2] == (1, 1):  # one episode (the online loop's): one compiled call, not dozens
+            return self._step_row(action[0, 0], obs[0, 0], alive is None or bool(alive[0, 0]))
         s, x = self.s, self.x
         delta, jac = self.process(x, action)
         x_pred = x.copy()
@@ -113,6 +127,22 @@ class KalmanEstimator:
                 np.where(alive[..., None, None], P_new, self.P),
             )
         self.x, self.P = x_new, P_new
+        return self.x.copy()
+
+    def _step_row(self, action: np.ndarray, obs: np.ndarray, alive: bool) -> np.ndarray:
+        """`step` for one episode, to float rounding (tested)."""
+        s = self.s
+        self.t += 1
+        if alive:
+            x = self.x[0, 0]
+            delta, jac = self.process.row(x, action)
+            rate = max(1.0 / self.t, self.min_rate)
+            x_new, P_new = ekf_row_step(
+                x, self.P[0, 0], self.noise[0, 0], self.q[0, 0], rate, delta, jac, obs.astype(np.float64),
+                s.learned, s.pos, s.vel, self.vel_in_learned, self.kin_rows, s.dt, s.q_kin, s.q_kin_clipped,
+                s.v_clip, self.q_scale,
+            )  # fmt: skip
+            self.x, self.P = x_new[None, None], P_new[None, None]
         return self.x.copy()
 
     def _update_noise(self, innovation: np.ndarray, predicted_var: np.ndarray, usable: np.ndarray) -> None:
@@ -161,30 +191,50 @@ def kinematic_pairs(env: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pos, dtype=np.int64), np.array(vel, dtype=np.int64)
 
 
-def dynamics_process(model: DynamicsModel, dims: np.ndarray) -> Process:
+class LearnedProcess(Process):
     """The learned dims' Δ̂ and its Jacobian in s, from a stacked DynamicsModel, in numpy: the forward pass,
-    then the chain of weights and ReLU masks walked back from the kept outputs (StackedMLP.jacobian's)."""
-    layers = [(w.astype(np.float64), b.astype(np.float64)) for w, b in model.net.numpy_layers()]
-    stats = {k: v.detach().numpy().astype(np.float64) for k, v in model.named_buffers()}
-    s_scale, a_scale = stats["s_scale"] + EPS, stats["a_scale"] + EPS
-    out_scale = ((stats["out_scale"] + EPS) * stats["mask"])[dims]
-    out_shift = (stats["out_shift"] * stats["mask"])[dims]
-    w_out, b_out = layers[-1][0][:, :, dims], layers[-1][1][:, :, dims]
-    n_obs = model.obs_dim
+    then the chain of weights and ReLU masks walked back from the kept outputs (StackedMLP.jacobian's). One
+    row (a stack of one model, the online loop's case) goes through a compiled kernel."""
 
-    def process(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = np.concatenate([(x - stats["s_shift"]) / s_scale, (a - stats["a_shift"]) / a_scale], -1)
+    def __init__(self, model: DynamicsModel, dims: np.ndarray) -> None:
+        layers = [(w.astype(np.float64), b.astype(np.float64)) for w, b in model.net.numpy_layers()]
+        stats = {k: v.detach().numpy().astype(np.float64) for k, v in model.named_buffers()}
+        self.in_shift = np.concatenate([stats["s_shift"], stats["a_shift"]])
+        self.in_scale = np.concatenate([stats["s_scale"], stats["a_scale"]]) + EPS
+        self.out_scale = ((stats["out_scale"] + EPS) * stats["mask"])[dims]
+        self.out_shift = (stats["out_shift"] * stats["mask"])[dims]
+        self.hidden = layers[:-1]
+        self.w_out, self.b_out = layers[-1][0][:, :, dims], layers[-1][1][:, :, dims]
+        self.n_obs = model.obs_dim
+        # one row: float32 (as trained), the output's scale and shift folded into the last layer, the input's
+        # z-scoring into the back chain's first factor (the forward pass z-scores in float64: no cancellation)
+        f32 = functools.partial(np.ascontiguousarray, dtype=np.float32)
+        folded = [(w[0], b[0, 0]) for w, b in self.hidden]
+        folded.append((self.w_out[0] * self.out_scale, self.b_out[0, 0] * self.out_scale + self.out_shift))
+        self.row_weights = tuple(f32(w) for w, _ in folded)
+        self.row_biases = tuple(f32(b) for _, b in folded)
+        chain = [folded[0][0] / self.in_scale[:, None], *(w for w, _ in folded[1:])]
+        self.row_transposed = tuple(f32(w.T) for w in chain)
+
+    def __call__(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h = (np.concatenate([x, a], -1) - self.in_shift) / self.in_scale
         masks = []
-        for w, b in layers[:-1]:
+        for w, b in self.hidden:
             h = np.maximum(np.matmul(h, w) + b, 0.0)
             masks.append(h > 0)
-        delta = (np.matmul(h, w_out) + b_out) * out_scale + out_shift
-        g = np.broadcast_to(np.swapaxes(w_out, 1, 2)[:, None], (*x.shape[:2], len(dims), w_out.shape[1]))
-        for (w, _), mask in zip(reversed(layers[:-1]), reversed(masks), strict=True):
+        delta = (np.matmul(h, self.w_out) + self.b_out) * self.out_scale + self.out_shift
+        w_out = self.w_out
+        g = np.broadcast_to(np.swapaxes(w_out, 1, 2)[:, None], (*x.shape[:2], w_out.shape[2], w_out.shape[1]))
+        for (w, _), mask in zip(reversed(self.hidden), reversed(masks), strict=True):
             g = np.matmul(g * mask[:, :, None], np.swapaxes(w, 1, 2)[:, None])
-        return delta, g[..., :n_obs] / s_scale * out_scale[:, None]
+        return delta, g[..., : self.n_obs] / self.in_scale[: self.n_obs] * self.out_scale[:, None]
 
-    return process
+    def row(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h = ((np.concatenate([x, a]) - self.in_shift) / self.in_scale).astype(np.float32)
+        delta, jac = relu_mlp_jacobian_row(
+            h, self.row_weights, self.row_biases, self.row_transposed, self.n_obs
+        )
+        return delta.astype(np.float64), jac.astype(np.float64)
 
 
 SIMULATOR_STEP = 1e-4  # the forward-difference step of the simulator's Jacobian, in observation units
@@ -214,14 +264,19 @@ class Simulator:
         return self.base._get_obs()
 
 
-def simulator_process(env_id: str, dims: np.ndarray, n_seeds: int) -> Process:
+class SimulatorProcess(Process):
     """The simulator as the process model of `n_seeds` policies: Δ of `dims` over one env step and its
     Jacobian in the observation by forward differences."""
-    sim, eye = Simulator(env_id), np.eye(len(dims))
 
-    def process(x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if x.shape[0] != n_seeds:
-            raise RailError(f"{env_id} simulator estimator: {x.shape[0]} seeds, it was built for {n_seeds}")
+    def __init__(self, env_id: str, dims: np.ndarray, n_seeds: int) -> None:
+        self.sim, self.dims, self.n_seeds, self.eye = Simulator(env_id), dims, n_seeds, np.eye(len(dims))
+
+    def __call__(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sim, dims = self.sim, self.dims
+        if x.shape[0] != self.n_seeds:
+            raise RailError(
+                f"{sim.env_id} simulator estimator: {x.shape[0]} seeds, it was built for {self.n_seeds}"
+            )
         delta, jac = np.zeros((*x.shape[:2], len(dims))), np.zeros((*x.shape[:2], len(dims), x.shape[-1]))
         for k, e in np.ndindex(*x.shape[:2]):
             now = sim.next_obs(x[k, e], a[k, e])[dims]
@@ -230,10 +285,8 @@ def simulator_process(env_id: str, dims: np.ndarray, n_seeds: int) -> Process:
                 moved = x[k, e].copy()
                 moved[j] += SIMULATOR_STEP
                 jac[k, e, :, j] = (sim.next_obs(moved, a[k, e])[dims] - now) / SIMULATOR_STEP
-            jac[k, e][:, dims] -= eye  # Δ = x' − x on the dims it predicts
+            jac[k, e][:, dims] -= self.eye  # Δ = x' − x on the dims it predicts
         return delta, jac
-
-    return process
 
 
 def _simulator_error(env_id: str, data: OfflineData, rows: np.ndarray, dims: np.ndarray) -> np.ndarray:
@@ -304,7 +357,7 @@ def _starts(data: OfflineData, rows: np.ndarray) -> np.ndarray:
 
 def _model_error(model: DynamicsModel, data: OfflineData, rows: np.ndarray, dims: np.ndarray) -> np.ndarray:
     """(N, len(dims)) mean squared error of each model's Δ̂ on the transitions in `rows`."""
-    process = dynamics_process(model, dims)
+    process = LearnedProcess(model, dims)
     n, idx = model.net.n_models, np.flatnonzero(rows)
     total = np.zeros((n, len(dims)))
     for i in range(0, len(idx), 4096):
@@ -333,9 +386,9 @@ class KalmanSpec:
     def start(self) -> KalmanEstimator:
         learned = self.structure.learned
         process = (
-            dynamics_process(self.dynamics, learned)
+            LearnedProcess(self.dynamics, learned)
             if self.dynamics is not None
-            else simulator_process(self.simulator, learned, len(self.structure.q_learned))
+            else SimulatorProcess(self.simulator, learned, len(self.structure.q_learned))
         )
         return KalmanEstimator(self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale)
 
