@@ -11,7 +11,7 @@ import pytest
 from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Params, PolicyConfig, ZooConfig
 from rail.errors import RailError
 from rail.grid.executor import LocalExecutor
-from rail.grid.report import write_paper_report
+from rail.grid.report import FarCell, far_lines, write_paper_report
 from rail.grid.run import estimate_seconds, plan, plan_text, run_grid
 from rail.grid.spec import PaperConfig, load_paper, paper_cells
 from rail.grid.store import ResultStore
@@ -271,3 +271,16 @@ def test_paper_subsets_keep_the_reference_row_and_refuse_unknown_names(
     )
     with pytest.raises(RailError, match="--workers 0: must be at least 1"):
         run_paper(params, str(REPO / "paper.yaml"), envs=None, methods=None, workers=0, **kw)
+
+
+def test_cells_far_from_the_paper_are_listed_per_env_with_each_methods_sigmas_together() -> None:
+    cells = [
+        FarCell("Hopper-v5", "rail", 0.0, 64.8, 94.5),
+        FarCell("Ant-v5", "ccil", 0.1, 59.7, 29.8),
+        FarCell("Hopper-v5", "ccil", 0.2, 9.5, 53.7),
+        FarCell("Hopper-v5", "rail", 0.05, 26.4, 85.3),
+    ]
+    assert far_lines(cells) == [
+        "Hopper-v5: rail σ = 0 / 0.05: 64.8 / 26.4 vs 94.5 / 85.3; ccil σ = 0.2: 9.5 vs 53.7",
+        "Ant-v5: ccil σ = 0.1: 59.7 vs 29.8",
+    ]

@@ -204,7 +204,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                     max((reported[c][i] for c in reported), default=None) if i is not None else None
                 )
                 if sigma > 0 and best_reported is not None and best_reported - ci.mean > FAR_FROM_PAPER:
-                    below.append(f"{env_id} σ={sigma:g} {ci.mean:.1f} (paper up to {best_reported:.1f})")
+                    below.append(FarCell(env_id, "demonstrator", sigma, ci.mean, best_reported))
             cells += [f"{reported[c][i]:.1f}" if c in reported and i is not None else "—" for c in paper_cols]
             rows.append([env_id, f"{sigma:g}", *cells])
             deltas = []
@@ -229,7 +229,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                     entry |= {"score": _interval_json(ci), "per_seed": row[m], "best": m == top}
                     col = OURS_TO_PAPER.get(m)
                     if col in reported and i is not None and abs(ci.mean - reported[col][i]) > FAR_FROM_PAPER:
-                        far.append(f"{env_id} σ={sigma:g} {m} {ci.mean:.1f} vs {reported[col][i]:.1f}")
+                        far.append(FarCell(env_id, m, sigma, ci.mean, reported[col][i]))
     text = (
         f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
         f"seed-paired difference's CI above 0 (only in a row where every method has a result). Demonstrator: "
@@ -238,13 +238,17 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         + markdown_table(header, rows)
     )
     if far:
-        text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper: " + "; ".join(far) + ".\n"
-        text += "".join(f"- {cause}\n" for cause in far_causes(grid, far))
+        text += f"\nMore than {FAR_FROM_PAPER:g} points from the paper (ours vs the paper's, by σ):\n\n"
+        text += "".join(f"- {line}\n" for line in far_lines(far))
+        causes = far_causes(grid, far)
+        if causes:
+            text += "\nLikely causes, measured:\n\n" + "".join(f"- {c}\n" for c in causes)
     if below:
         text += (
             f"\nThe demonstrator itself, under this noise, scores more than {FAR_FROM_PAPER:g} points below the "
-            "paper's best method: " + "; ".join(below) + ". A policy cloned from its demonstrations would "
-            "have to be far more robust to the noise than the agent that made them.\n"
+            "paper's best method (ours vs the paper's best, by σ). A policy cloned from its demonstrations "
+            "would have to be far more robust to the noise than the agent that made them:\n\n"
+            + "".join(f"- {line}\n" for line in far_lines(below))
         )
     text += (
         f"\nSeed-paired difference to {ref} [95% CI]; * = the CI excludes 0 (a real difference), "
@@ -261,14 +265,40 @@ MEASURED_CAUSES = {
 }
 
 
-def far_causes(grid: Grid, far: list[str]) -> list[str]:
+@dataclass(frozen=True)
+class FarCell:
+    """A cell of ours more than FAR_FROM_PAPER points from the paper's number for it."""
+
+    env_id: str
+    what: str  # a method, or the demonstrator
+    sigma: float
+    ours: float
+    paper: float
+
+
+def far_lines(cells: list[FarCell]) -> list[str]:
+    """One line per env, each method's far cells together: `rail σ = 0 / 0.05: 64.8 / 26.4 vs 94.5 / 85.3`."""
+    lines = []
+    for env_id in dict.fromkeys(c.env_id for c in cells):
+        parts = []
+        for what in dict.fromkeys(c.what for c in cells if c.env_id == env_id):
+            mine = [c for c in cells if (c.env_id, c.what) == (env_id, what)]
+            sigmas = " / ".join(f"{c.sigma:g}" for c in mine)
+            ours = " / ".join(f"{c.ours:.1f}" for c in mine)
+            paper = " / ".join(f"{c.paper:.1f}" for c in mine)
+            parts.append(f"{what} σ = {sigmas}: {ours} vs {paper}")
+        lines.append(f"{env_id}: " + "; ".join(parts))
+    return lines
+
+
+def far_causes(grid: Grid, far: list[FarCell]) -> list[str]:
     """Likely causes of the far cells where one was measured: the method's, and an expert tier that itself
     scores well below the paper's demonstrations (D4RL score of D_E's mean return, under 90)."""
-    causes = [text for m, text in MEASURED_CAUSES.items() if any(f" {m} " in line for line in far)]
+    causes = [text for m, text in MEASURED_CAUSES.items() if any(c.what == m for c in far)]
     for env_id in grid.paper.envs:
         summary = grid.store.load_data(data_spec(grid.params, env_id))
         expert = summary["tiers"]["expert"]["d4rl_score"] if summary else None
-        if expert is not None and expert < 90 and any(line.startswith(env_id) for line in far):
+        if expert is not None and expert < 90 and any(c.env_id == env_id for c in far):
             causes.append(f"{env_id}: the expert demonstrations themselves score {expert:.0f} (D4RL).")
     return causes
 
