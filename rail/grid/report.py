@@ -533,58 +533,80 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
             seconds = _update_seconds(costs, env_id, online_variant(sigma, space))
             if sum(bool(r) for r in runs.values()) >= 2:
                 pairwise.append(pairwise_line(f"{env_id}, σ = {sigma:g}", score))
-            for m in cfg.methods:
-                if not runs[m]:
-                    continue
+            for m in (m for m in cfg.methods if runs[m]):
                 curves.setdefault((env_id, sigma), {})[m] = np.array(
                     [[e["score"] for e in runs[m][s]] for s in sorted(runs[m])]
                 )
                 frozen = frozen_baseline(m, cfg.methods)
-                diff = _paired(score[m], score.get(frozen, {})) if frozen else None
-                eps = [e for r in runs[m].values() for e in r]
-                per_run = {
-                    k: float(np.mean([sum(e[k] for e in r) for r in runs[m].values()]))
-                    for k in ("updates", "gradient_steps")
-                }
-                shifted = float(
-                    np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps])
-                )
-                metrics.setdefault(env_id, {}).setdefault(m, {})[f"sigma={sigma}"] = {
-                    "score": _interval_json(stats.mean_ci(_values(score[m]))),
-                    "per_seed": score[m],
-                    "delta_to_frozen": _interval_json(diff),
-                    "updates_per_run": per_run["updates"],
-                    "shifted_fraction": shifted,
-                }
-                delta = _diff_text(diff)
-                rows.append(
-                    [
-                        env_id,
-                        f"{sigma:g}",
-                        m,
-                        _cell_text(score[m], n, False),
-                        delta,
-                        f"{per_run['updates']:.1f}",
-                        f"{per_run['gradient_steps']:.0f}",
-                        f"{np.mean(list(seconds[m].values())):.1f}" if seconds.get(m) else "—",
-                        f"{shifted:.0%}",
-                    ]
-                )
+                cell = OnlineCell.of(runs[m], score[m], score.get(frozen, {}) if frozen else None)
+                entry = metrics.setdefault(env_id, {}).setdefault(m, {})
+                entry[f"sigma={sigma}"] = cell.metrics()
+                rows.append([env_id, f"{sigma:g}", m, *cell.cells(n, seconds.get(m))])
                 if sigma == max(cfg.sigmas):
                     l1 = {
                         s: ema_l1(np.array([e["score"] for e in r]), cfg.stability_ema)
                         for s, r in runs[m].items()
                     }
                     stability.setdefault(m, {})[env_id] = l1
-                    metrics[env_id][m][f"sigma={sigma}"]["stability_l1"] = _interval_json(
-                        stats.mean_ci(_values(l1))
-                    )
+                    entry[f"sigma={sigma}"]["stability_l1"] = _interval_json(stats.mean_ci(_values(l1)))
             if runs.get("rail") and runs.get("rail-noutm"):
                 utm.append(_utm_row(env_id, sigma, runs, score, seconds))
     if not rows:
         return "No online cell computed yet.\n"
     _online_figure(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
-    sigma_s = max(cfg.sigmas)
+    return _online_text(grid, rows, pairwise, stability, utm, figure)
+
+
+@dataclass(frozen=True)
+class OnlineCell:
+    """One method's runs at one (env, σ): their scores and what they cost."""
+
+    score: Scores  # seed -> mean score over the run's episodes
+    diff: stats.Interval | None  # seed-paired, to the method's frozen baseline
+    updates: float  # per run
+    gradient_steps: float  # per run
+    shifted: float  # share of steps with κ < κ_TH
+
+    @classmethod
+    def of(cls, runs: dict[int, list[dict]], score: Scores, frozen: Scores | None) -> OnlineCell:
+        per_run = {
+            k: float(np.mean([sum(e[k] for e in r) for r in runs.values()]))
+            for k in ("updates", "gradient_steps")
+        }
+        eps = [e for r in runs.values() for e in r]
+        shifted = float(np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps]))
+        diff = _paired(score, frozen) if frozen is not None else None
+        return cls(score, diff, per_run["updates"], per_run["gradient_steps"], shifted)
+
+    def metrics(self) -> dict[str, Any]:
+        return {
+            "score": _interval_json(stats.mean_ci(_values(self.score))),
+            "per_seed": self.score,
+            "delta_to_frozen": _interval_json(self.diff),
+            "updates_per_run": self.updates,
+            "shifted_fraction": self.shifted,
+        }
+
+    def cells(self, n_seeds: int, seconds: dict[int, float] | None) -> list[str]:
+        return [
+            _cell_text(self.score, n_seeds, False),
+            _diff_text(self.diff),
+            f"{self.updates:.1f}",
+            f"{self.gradient_steps:.0f}",
+            f"{np.mean(list(seconds.values())):.1f}" if seconds else "—",
+            f"{self.shifted:.0%}",
+        ]
+
+
+def _online_text(
+    grid: Grid,
+    rows: list[list[str]],
+    pairwise: list[str],
+    stability: dict[str, dict[str, Scores]],
+    utm: list[list[str]],
+    figure: Path,
+) -> str:
+    cfg, n, envs = grid.paper.online, len(grid.paper.seeds), grid.paper.envs
     text = (
         "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
         "the same offline policy deployed frozen (a method without a learner: `frozen` for RAIL's) [95% CI], * = excludes 0; updates, gradient steps and update wall seconds "
@@ -596,15 +618,12 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
         + "\nSeed-paired differences between every two methods (score points):\n\n"
         + "\n".join(pairwise)
         + f"\n\n![online](paper/{figure.name})\n\n"
-        f"Learning stability, σ = {sigma_s:g}: mean |score − EMA(score)| over a run's episodes (EMA α = "
+        f"Learning stability, σ = {max(cfg.sigmas):g}: mean |score − EMA(score)| over a run's episodes (EMA α = "
         f"{cfg.stability_ema:g}; lower = steadier) [95% CI]; paper: GAIL / RAIL in brackets.\n\n"
         + markdown_table(
-            ["method", *grid.paper.envs],
-            [
-                [m, *(_cell_text(per.get(e), n, False) for e in grid.paper.envs)]
-                for m, per in stability.items()
-            ]
-            + [[f"{k} (paper)", *(f"{v[e]:.1f}" for e in grid.paper.envs)] for k, v in STABILITY.items()],
+            ["method", *envs],
+            [[m, *(_cell_text(per.get(e), n, False) for e in envs)] for m, per in stability.items()]
+            + [[f"{k} (paper)", *(f"{v[e]:.1f}" for e in envs)] for k, v in STABILITY.items()],
         )
     )
     if utm:
