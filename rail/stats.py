@@ -38,9 +38,10 @@ class Interval:
         """Whether `value` lies outside [low, high]."""
         return not self.low <= value <= self.high
 
-    def text(self, digits: int = 1) -> str:
-        """`mean [low, high]`, each with `digits` decimals."""
-        return f"{self.mean:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+    def text(self, digits: int = 1, signed: bool = False) -> str:
+        """`mean [low, high]`, each with `digits` decimals (and its sign, for a difference)."""
+        f = f"{'+' if signed else ''}.{digits}f"
+        return f"{self.mean:{f}} [{self.low:{f}}, {self.high:{f}}]"
 
     def __str__(self) -> str:
         return self.text()

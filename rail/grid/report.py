@@ -155,9 +155,9 @@ def best_method(row: dict[str, Scores]) -> str | None:
     return next(iter(best), None)
 
 
-def _diff_text(diff: stats.Interval | None) -> str:
+def _diff_text(diff: stats.Interval | None, signed: bool = False) -> str:
     """A paired difference as `mean [low, high]`, * where its CI excludes 0; — where there is none."""
-    return "—" if diff is None else diff.text() + ("*" if diff.excludes(0.0) else "")
+    return "—" if diff is None else diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "")
 
 
 def _cell_text(scores: Scores | None, n_seeds: int, bold: bool) -> str:
@@ -190,46 +190,37 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         )
         for sigma in sigmas:
             row = {m: by_env[env_id][m].get(sigma, {}) for m in methods}
-            top = best_method(row)
-            cells = [_cell_text(row[m], n, m == top) for m in methods]
-            cells.append(_cell_text(expert.get(sigma), 0, False))
-            reported = OFFLINE.get(env_id, {})
-            i = SIGMAS.index(sigma) if sigma in SIGMAS else None
+            top, reported = best_method(row), _paper_numbers(env_id, sigma)
+            by_method = metrics.setdefault(env_id, {})
             if expert.get(sigma):
                 ci = stats.mean_ci(_values(expert[sigma]))
-                metrics.setdefault(env_id, {}).setdefault("demonstrator", {})[f"sigma={sigma}"] = {
-                    "score": _interval_json(ci)
-                }
-                best_reported = (
-                    max((reported[c][i] for c in reported), default=None) if i is not None else None
-                )
+                by_method.setdefault("demonstrator", {})[f"sigma={sigma}"] = {"score": _interval_json(ci)}
+                best_reported = max(reported.values(), default=None)
                 if sigma > 0 and best_reported is not None and best_reported - ci.mean > FAR_FROM_PAPER:
                     below.append(FarCell(env_id, "demonstrator", sigma, ci.mean, best_reported))
-            cells += [f"{reported[c][i]:.1f}" if c in reported and i is not None else "—" for c in paper_cols]
-            rows.append([env_id, f"{sigma:g}", *cells])
-            deltas = []
+            rows.append(
+                [
+                    env_id,
+                    f"{sigma:g}",
+                    *(_cell_text(row[m], n, m == top) for m in methods),
+                    _cell_text(expert.get(sigma), 0, False),
+                    *(f"{reported[c]:.1f}" if c in reported else "—" for c in paper_cols),
+                ]
+            )
+            diffs = {m: _paired(row[m], row[ref]) for m in methods if m != ref}
+            delta_rows.append([env_id, f"{sigma:g}", *(_diff_text(d, signed=True) for d in diffs.values())])
             for m in methods:
-                if m == ref:
-                    continue
-                diff = _paired(row[m], row[ref])
-                deltas.append(
-                    "—"
-                    if diff is None
-                    else f"{diff.mean:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}]"
-                    + ("*" if diff.excludes(0.0) else "")
-                )
-                metrics.setdefault(env_id, {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})[
-                    f"delta_to_{ref}"
-                ] = _interval_json(diff)
-            delta_rows.append([env_id, f"{sigma:g}", *deltas])
+                entry = by_method.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
+                if m in diffs:
+                    entry[f"delta_to_{ref}"] = _interval_json(diffs[m])
             for m in methods:
-                entry = metrics.setdefault(env_id, {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})
+                entry = by_method[m][f"sigma={sigma}"]
                 if row[m]:
                     ci = stats.mean_ci(_values(row[m]))
                     entry |= {"score": _interval_json(ci), "per_seed": row[m], "best": m == top}
                     col = OURS_TO_PAPER.get(m)
-                    if col in reported and i is not None and abs(ci.mean - reported[col][i]) > FAR_FROM_PAPER:
-                        far.append(FarCell(env_id, m, sigma, ci.mean, reported[col][i]))
+                    if col in reported and abs(ci.mean - reported[col]) > FAR_FROM_PAPER:
+                        far.append(FarCell(env_id, m, sigma, ci.mean, reported[col]))
     text = (
         f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
         f"seed-paired difference's CI above 0 (only in a row where every method has a result). Demonstrator: "
@@ -256,6 +247,13 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         + markdown_table(["env", "σ", *(m for m in methods if m != ref)], delta_rows)
     )
     return text + aggregate_section(grid, by_env, space, metrics)
+
+
+def _paper_numbers(env_id: str, sigma: float) -> dict[str, float]:
+    """The paper's offline table at (env, σ): column -> score; empty where it has none."""
+    if sigma not in SIGMAS:
+        return {}
+    return {c: scores[SIGMAS.index(sigma)] for c, scores in OFFLINE.get(env_id, {}).items()}
 
 
 # Causes measured here (README, "Why the faithful weighting falls short"), for methods far from the paper.
@@ -371,7 +369,7 @@ def regulariser_section(grid: Grid) -> str:
         for m in ("iswbc", "rail"):
             rows[m].append(_cell_text(s[m], n, False))
         diff = _paired(s["rail"], s["iswbc"])
-        rows["diff"].append("—" if diff is None else f"{diff.mean:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}]")
+        rows["diff"].append("—" if diff is None else diff.text(signed=True))
         paper_rows[0].append(f"{REGULARISER[env_id][0]:.1f}")
         paper_rows[1].append(f"{REGULARISER[env_id][1]:.1f}")
     return "σ = 0, D4RL score [95% CI]:\n\n" + markdown_table(
