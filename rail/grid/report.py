@@ -213,8 +213,6 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                 entry = by_method.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
                 if m in diffs:
                     entry[f"delta_to_{ref}"] = _interval_json(diffs[m])
-            for m in methods:
-                entry = by_method[m][f"sigma={sigma}"]
                 if row[m]:
                     ci = stats.mean_ci(_values(row[m]))
                     entry |= {"score": _interval_json(ci), "per_seed": row[m], "best": m == top}
