@@ -63,7 +63,7 @@ def main() -> None:
         timings["κ"] += t3 - t2
         timings["env.step"] += t4 - t3
         scores = (kappa, p_e, p_s)
-        record = step_record(0, t, t, dt, true_obs, obs, qpos, action, reward, scores)
+        record = step_record(0, t, t, dt, true_obs, obs, obs, qpos, action, reward, scores)
         records.append(record | {"shifted": shifted, "shift_count": spec.utm.count})
         seen.append(
             Transition(

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import polars as pl
 import pytest
 import torch
 from mcap.reader import make_reader
@@ -24,12 +25,11 @@ from rail.config import DensityConfig, DiscriminatorConfig, OnlineConfig, Params
 from rail.models.density import GMMDensity, InclusionTable
 from rail.models.nets import Discriminator, select_model
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
-from rail.online.run import run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
-from rail.stages.audit import run_audit
+from rail.stages.audit import episode_table, run_audit
 from rail.stages.density import run_density
 from rail.stages.discriminator import run_discriminator
-from rail.stages.online import Run, prepare, run_online
+from rail.stages.online import Run, prepare, record_run, run_online
 from rail.stages.online_report import run_online_report
 from rail.stages.policy import run_policy
 from rail.stages.replay import replay
@@ -215,10 +215,14 @@ def test_a_recorded_run_logs_every_step_and_audits_and_replays(
         assert window["shifted"].all()
     rrd = in_repo / "logs/online/Hopper-v5/rail/sigma-0.1/seed-0.rrd"
     verify_rrd(rrd)
+    steps_obs = np.array(log.steps["obs"].to_list())
+    np.testing.assert_array_equal(steps_obs, np.array(log.steps["observed"].to_list()))  # no filter
     summary = run_audit(log.path, in_repo / "audit")
     out = capsys.readouterr().out
     assert "return_before" in out and f"{steps} steps" in summary
-    assert (in_repo / "audit" / "seed-0.episodes.csv").read_text().count("\n") == 4
+    episodes = pl.read_csv(in_repo / "audit" / "seed-0.episodes.csv")
+    assert episodes.height == 3 and "model_loss_before" not in out  # rail has no model of its own
+    assert (episodes["observed_rmse"] == episodes["input_rmse"]).all() and (episodes["input_rmse"] > 0).all()
     assert replay(log.path, in_repo / "replay.rrd") == 3
     verify_rrd(in_repo / "replay.rrd")
     # MCAP is the source of truth: the replay holds the same data as the live recording
@@ -278,10 +282,22 @@ class _Keep:
 
 
 def test_with_an_estimator_the_policy_and_the_learner_see_its_estimates(in_repo: Path) -> None:
-    spec, _ = prepare(tiny_online(episodes=1), Run("Hopper-v5", "frozen", 0.1, 0, 0.5, 1))
+    """And the recording keeps both: the noisy observation and the estimate the policy saw, whose errors
+    against the true state the audit reports per episode."""
+    run = Run("Hopper-v5", "frozen", 0.1, 0, 0.5, 1)
+    spec, metadata = prepare(tiny_online(episodes=1), run)
     estimator, learner = _Shift(), _Keep()
     spec = dataclasses.replace(spec, estimator=estimator, learner=learner)
-    run_episodes(spec, None, "test")
+    mcap = in_repo / "shift.mcap"
+    record_run(spec, run, metadata, mcap, in_repo / "shift.rrd")
+    log = read_run(mcap)
+    observed, seen = (np.array(log.steps[k].to_list()) for k in ("observed", "obs"))
+    np.testing.assert_array_equal(observed, np.array(estimator.seen[:-1]))
+    np.testing.assert_allclose(seen - observed, 1.0)
+    truth = np.array(log.steps["true_obs"].to_list())
+    audit = episode_table(log)
+    assert audit["input_rmse"][0] == pytest.approx(np.sqrt(((seen - truth) ** 2).mean()))
+    assert audit["observed_rmse"][0] == pytest.approx(np.sqrt(((observed - truth) ** 2).mean()))
     steps = learner.steps
     assert len(estimator.seen) == len(steps) + 1  # the first observation, then one per step
     for k, step in enumerate(steps):
@@ -395,8 +411,16 @@ def test_replay_refuses_an_unreadable_file_and_a_run_with_no_finished_episode(
         McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)
     with pytest.raises(RailError, match="no finished episode"):
         replay(empty, tmp_path / "empty.rrd")
+    old = tmp_path / "old.mcap"
+    with old.open("wb") as fh:  # an older rail's steps: no noisy observation beside what the policy saw
+        writer = McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)
+        writer.write("/rail/step", {"episode": 0, "step": 0, "global_step": 0, "obs": [0.0] * 11}, 0)
+        writer.end_episode({"episode": 0, "global_step": 0}, 0)
+        writer.close()
+    with pytest.raises(RailError, match=r"old\.mcap: its steps lack .*observed.*older rail"):
+        replay(old, tmp_path / "old.rrd")
     assert main(["replay", str(empty), "--no-viewer", "--out", str(tmp_path / "empty.rrd")]) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["garbage.mcap", "seed-0.partial.mcap"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["garbage.mcap", "old.mcap", "seed-0.partial.mcap"]
 
 
 def test_the_online_stage_refuses_an_unknown_seed_and_a_missing_policy(in_repo: Path, tmp_path: Path) -> None:

@@ -71,6 +71,28 @@ def test_the_update_log_line_holds_no_wall_time() -> None:
     assert "ms" not in _describe(update) and "seconds" not in _describe(update)
 
 
+def test_the_update_log_line_names_the_losses_the_method_has() -> None:
+    """ccil-kalman-online changes neither the discriminator nor the policy: NaN losses (null when read back
+    from MCAP) are left out, its model's loss is shown."""
+    update = {
+        "update": 3,
+        "trigger": "episode",
+        "episode": 3,
+        "step": 999,
+        "samples": 4000,
+        "disc_loss_before": float("nan"),
+        "disc_loss_after": None,
+        "policy_loss_before": float("nan"),
+        "policy_loss_after": float("nan"),
+        "model_loss_before": 0.0057,
+        "model_loss_after": 0.0198,
+        "gradient_steps": 500,
+    }
+    assert _describe(update) == (
+        "update 3 (episode) at episode 3 step 999: 4000 samples, model loss 0.006 -> 0.020"
+    )
+
+
 WRITER = """
 import os, sys
 from rail.telemetry.mcap_log import McapRunWriter
@@ -153,7 +175,7 @@ def test_schemas_fix_array_widths_and_name_their_dialect(tmp_path: Path) -> None
     step = schemas["rail.step"]
     assert step["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     widths = {k: (v.get("minItems"), v.get("maxItems")) for k, v in step["properties"].items()}
-    assert widths["obs"] == widths["true_obs"] == (3, 3)  # a 4-wide obs fails validation
+    assert widths["obs"] == widths["true_obs"] == widths["observed"] == (3, 3)  # a 4-wide obs fails
     assert widths["action"] == (2, 2) and widths["qpos"] == (4, 4) and widths["kappa"] == (None, None)
     assert "seconds" not in schemas["rail.update"]["properties"]
     assert "update_seconds" not in schemas["rail.episode"]["properties"]

@@ -55,7 +55,9 @@ class RunResult:
 
 
 # per-step fields kept in memory for the episode's rerun block
-COLUMNS = ("global_step", "qpos", "kappa", "p_expert", "p_supp", "reward", "d")
+COLUMNS = ("global_step", "qpos", "true_obs", "observed", "obs", "kappa", "p_expert", "p_supp", "reward", "d")
+# the update fields of a learner with no model of its own (only ccil-kalman-online's filter model learns)
+NO_MODEL_LOSS = {"model_loss_before": float("nan"), "model_loss_after": float("nan")}
 
 
 def choose_action(
@@ -72,13 +74,15 @@ def step_record(
     global_step: int,
     dt: float,
     true_obs: np.ndarray,
+    observed: np.ndarray,
     obs: np.ndarray,
     qpos: np.ndarray,
     action: np.ndarray,
     reward: float,
     scores: tuple[float, float, float],
 ) -> dict[str, Any]:
-    """The `/rail/step` message of one step, less the UTM fields and d(s, a)."""
+    """The `/rail/step` message of one step, less the UTM fields and d(s, a): `observed` is the noisy
+    observation, `obs` what the policy saw (the same, or its filter's estimate)."""
     kappa, p_e, p_s = scores
     return {
         "episode": episode,
@@ -86,6 +90,7 @@ def step_record(
         "global_step": global_step,
         "sim_time": step * dt,
         "true_obs": true_obs,
+        "observed": observed,
         "obs": obs,
         "qpos": qpos,
         "action": action,
@@ -147,9 +152,9 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
     dt = float(env.unwrapped.dt)  # type: ignore[attr-defined]
     result, global_step, n_updates = RunResult(), 0, 0
     for e in tqdm(range(spec.episodes), desc=desc, unit="ep", leave=False, mininterval=2.0):
-        obs, info = env.reset(seed=episode_seed(spec.seed, "online", e))
+        observed, info = env.reset(seed=episode_seed(spec.seed, "online", e))
         filtering = spec.estimator.start() if spec.estimator is not None else None
-        obs, true_obs = _estimate(filtering, obs), info["true_obs"]
+        obs, true_obs = _estimate(filtering, observed), info["true_obs"]
         spec.utm.new_episode()
         log = _StepLog(recorder, dt)
         updates: list[dict] = []
@@ -160,10 +165,12 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
             action = np.clip(sampled, low, high)
             counted, shifted, triggered = spec.utm.step(kappa)
             qpos = sim.qpos.copy()
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            next_obs = _estimate(filtering, next_obs, action)
+            next_observed, reward, terminated, truncated, info = env.step(action)
+            next_obs = _estimate(filtering, next_observed, action)
             log.pending.append(
-                step_record(e, step, global_step, dt, true_obs, obs, qpos, action, reward, (kappa, p_e, p_s))
+                step_record(
+                    e, step, global_step, dt, true_obs, observed, obs, qpos, action, reward, (kappa, p_e, p_s)
+                )
                 | {"shifted": shifted, "shift_count": spec.utm.count}
             )
             seen = Transition(
@@ -187,6 +194,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
                     "episode": e,
                     "step": step,
                     "global_step": global_step,
+                    **NO_MODEL_LOSS,
                     **learner.update(),
                 }
                 result.update_seconds.append(time.perf_counter() - start)
@@ -197,7 +205,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
                     recorder.update(update, round(global_step * dt * 1e9))
             ret += reward
             shifted_steps += shifted
-            obs, true_obs = next_obs, info["true_obs"]
+            obs, observed, true_obs = next_obs, next_observed, info["true_obs"]
             step += 1
             global_step += 1
             if terminated or truncated:

@@ -5,19 +5,40 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.telemetry.mcap_log import RunLog, read_run
 
+ERRORS = {"observed_rmse": "observed", "input_rmse": "obs"}  # column -> the step field it measures
+
 
 def episode_table(log: RunLog) -> pl.DataFrame:
-    shifted = log.steps.group_by("episode").agg(pl.col("shifted").sum().alias("shifted_steps"))
-    return (
-        log.episodes.join(shifted, on="episode", how="left")
-        .select("episode", "steps", "return", "score", "shifted_steps", "updates", "gradient_steps")
-        .sort("episode")
+    """Per episode; where the steps hold the noisy observation, also how far it and what the policy saw lie
+    from the true state (rms over the episode's steps and dims, raw units)."""
+    per_episode = log.steps.group_by("episode").agg(pl.col("shifted").sum().alias("shifted_steps"))
+    errors = list(ERRORS) if "observed" in log.steps.columns else []
+    if errors:
+        per_episode = per_episode.join(
+            _squared_errors(log.steps).group_by("episode").agg(pl.col(errors).mean().sqrt()), on="episode"
+        )
+    columns = ["episode", "steps", "return", "score", "shifted_steps", *errors, "updates", "gradient_steps"]
+    return log.episodes.join(per_episode, on="episode", how="left").select(columns).sort("episode")
+
+
+def _squared_errors(steps: pl.DataFrame) -> pl.DataFrame:
+    """Per step: episode, and each ERRORS field's mean squared error over dims against the true state."""
+    truth = np.array(steps["true_obs"].to_list(), dtype=np.float64)
+    return pl.DataFrame(
+        {
+            "episode": steps["episode"],
+            **{
+                name: ((np.array(steps[field].to_list(), dtype=np.float64) - truth) ** 2).mean(1)
+                for name, field in ERRORS.items()
+            },
+        }
     )
 
 
@@ -43,10 +64,18 @@ def update_table(log: RunLog) -> pl.DataFrame:
         "disc_loss_after",
         "policy_loss_before",
         "policy_loss_after",
+        *_model_losses(log.updates),
         "gradient_steps",
         "return_before",
         "return_after",
     )
+
+
+def _model_losses(updates: pl.DataFrame) -> list[str]:
+    """The model-loss columns, where a method's updates fit a model of their own (ccil-kalman-online)."""
+    columns = ["model_loss_before", "model_loss_after"]
+    present = all(c in updates.columns for c in columns)
+    return columns if present and updates["model_loss_before"].fill_nan(None).drop_nulls().len() else []
 
 
 def run_row(log: RunLog) -> dict:
@@ -61,10 +90,19 @@ def run_row(log: RunLog) -> dict:
         "return_mean": e["return"].mean(),
         "score_mean": e["score"].mean(),
         "shifted_fraction": float(log.steps["shifted"].mean()) if log.steps.height else None,
+        **_run_errors(log.steps),
         "updates": int(e["updates"].sum()),
         "gradient_steps": int(e["gradient_steps"].sum()),
         "file": str(log.path),
     }
+
+
+def _run_errors(steps: pl.DataFrame) -> dict[str, float | None]:
+    """ERRORS over the whole run (None where its steps do not hold the noisy observation)."""
+    if "observed" not in steps.columns or not steps.height:
+        return dict.fromkeys(ERRORS)
+    squared = _squared_errors(steps)
+    return {name: float(np.sqrt(squared[name].mean())) for name in ERRORS}
 
 
 def _save(table: pl.DataFrame, path: Path) -> None:
@@ -119,6 +157,7 @@ def _audit_folder(folder: Path, out: Path) -> str:
             pl.col("return_mean").std().alias("return_std_seeds"),
             pl.col("score_mean").mean(),
             pl.col("shifted_fraction").mean(),
+            pl.col(list(ERRORS)).mean(),
             pl.col("updates").mean(),
             pl.col("gradient_steps").mean(),
         )

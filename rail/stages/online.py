@@ -185,7 +185,9 @@ def summarise(episodes: list[dict[str, Any]]) -> dict[str, float]:
     }
 
 
-def _record(spec: RunSpec, run: Run, metadata: dict[str, dict[str, str]], mcap: Path, rrd: Path) -> RunResult:
+def record_run(
+    spec: RunSpec, run: Run, metadata: dict[str, dict[str, str]], mcap: Path, rrd: Path
+) -> RunResult:
     """Play the run into `mcap` and `rrd`; on failure both stay as they are (the MCAP whole episodes)."""
     model = spec.env.unwrapped.model  # type: ignore[attr-defined]
     with mcap.open("wb") as fh:
@@ -227,7 +229,7 @@ def run_online(params: Params, env_id: str, method: str, sigma: float, seed: int
     run = Run(env_id, method, sigma, seed, cfg.kappa_threshold, cfg.episodes)
     spec, metadata = prepare(params, run)
     mcap_path.parent.mkdir(parents=True, exist_ok=True)
-    result = _record(spec, run, metadata, partial[mcap_path], partial[rrd_path])
+    result = record_run(spec, run, metadata, partial[mcap_path], partial[rrd_path])
     for final, tmp in partial.items():
         os.replace(tmp, final)
     summary = {"run": metadata["run"], "summary": summarise(result.episodes), "episodes": result.episodes}

@@ -23,6 +23,11 @@ def replay(mcap: Path, out: Path) -> int:
     log = read_run(mcap)
     if log.episodes.is_empty():
         raise RailError(f"{mcap}: holds no finished episode; nothing to replay (no .rrd written)")
+    missing = [k for k in COLUMNS if k not in log.steps.columns]
+    if missing:
+        raise RailError(
+            f"{mcap}: its steps lack {', '.join(missing)} (recorded by an older rail; rerun `rail online`)"
+        )
     run = log.run
     robot = RobotModel(make_env(run["env_id"]).unwrapped.model)  # type: ignore[attr-defined]
     with atomic_path(out) as tmp:

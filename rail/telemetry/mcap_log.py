@@ -56,6 +56,7 @@ END = "run_end"  # the metadata record that only `close()` writes
 MAGIC = b"\x89MCAP0\r\n"
 _ARRAY = {"type": "array", "items": {"type": "number"}}
 _NUMBER, _INT, _BOOL = {"type": "number"}, {"type": "integer"}, {"type": "boolean"}
+_LOSS = {"type": ["number", "null"]}  # null (NaN) where the method has no such loss
 
 # Field -> JSON schema of the three channels; descriptions say what each field holds.
 STEP_FIELDS: dict[str, dict[str, Any]] = {
@@ -64,7 +65,8 @@ STEP_FIELDS: dict[str, dict[str, Any]] = {
     "global_step": _INT | {"description": "step within the run"},
     "sim_time": _NUMBER | {"description": "simulated seconds since the episode began"},
     "true_obs": _ARRAY | {"description": "the simulator's observation"},
-    "obs": _ARRAY | {"description": "the noisy observation the policy saw"},
+    "observed": _ARRAY | {"description": "the noisy observation the env returned"},
+    "obs": _ARRAY | {"description": "what the policy saw: the noisy observation, or its filter's estimate"},
     "qpos": _ARRAY | {"description": "MuJoCo generalised positions (draws the robot)"},
     "action": _ARRAY | {"description": "the action applied (clipped to the action space)"},
     "reward": _NUMBER,
@@ -83,17 +85,21 @@ UPDATE_FIELDS: dict[str, dict[str, Any]] = {
     "trigger": {
         "type": "string",
         "description": "what started it: shift (N_ds shifted steps in a row), schedule (every N_ds steps), "
-        "knowledge (BI: enough admitted samples) or rollout (GAIL: a full rollout)",
+        "knowledge (BI: enough admitted samples), rollout (GAIL: a full rollout) or episode "
+        "(ccil-kalman-online: each episode's end)",
     },
     "samples": _INT | {"description": "rows of D_X the update drew from"},
-    "disc_loss_before": _NUMBER,
-    "disc_loss_after": _NUMBER,
-    "policy_loss_before": _NUMBER
+    "disc_loss_before": _LOSS,
+    "disc_loss_after": _LOSS,
+    "policy_loss_before": _LOSS
     | {
         "description": "the method's policy objective: BC's NLL (rail, bc-online, bi), TRPO's surrogate (gail)"
     },
-    "policy_loss_after": _NUMBER,
+    "policy_loss_after": _LOSS,
     "gradient_steps": _INT | {"description": "discriminator plus policy gradient steps of the update"},
+    "model_loss_before": _LOSS
+    | {"description": "ccil-kalman-online: its filter's process-model loss on the run's transitions"},
+    "model_loss_after": _LOSS,
 }
 EPISODE_FIELDS: dict[str, dict[str, Any]] = {
     "episode": _INT,
@@ -145,7 +151,7 @@ class McapRunWriter:
         start_ns: int,
     ) -> None:
         self.stream, self.start_ns = stream, start_ns
-        lengths = {"true_obs": obs_dim, "obs": obs_dim, "action": act_dim, "qpos": nq}
+        lengths = {"true_obs": obs_dim, "observed": obs_dim, "obs": obs_dim, "action": act_dim, "qpos": nq}
         self.schemas = [
             Schema(
                 id=i,

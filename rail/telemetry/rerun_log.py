@@ -1,5 +1,6 @@
 """The rerun recording of one online run: the robot in 3D, κ against its threshold, P_E, P_S, reward and
-return, and every update as a log line, on a `step` (within the run) and an `episode` timeline.
+return, how far the noisy observation and what the policy saw (the same, or a filter's estimate) lie from the
+true state, and every update as a log line, on a `step` (within the run) and an `episode` timeline.
 
 Data goes out one episode at a time with `send_columns`, so logging costs a few µs per step; the same
 `log_episode` call draws a live run and a replay from MCAP, so both give the same recording.
@@ -24,6 +25,8 @@ COLORS = {
     "reward": (148, 103, 189),
     "return": (23, 190, 207),
     "d": (140, 86, 75),
+    "observed": (127, 127, 127),
+    "input": (31, 119, 180),
 }
 SERIES = {  # entity -> (legend name, colour key)
     "shift/kappa": ("κ(s)", "kappa"),
@@ -33,6 +36,8 @@ SERIES = {  # entity -> (legend name, colour key)
     "reward/step": ("reward", "reward"),
     "reward/return": ("return so far", "return"),
     "discriminator/d": ("d(s, a)", "d"),
+    "error/observed": ("noisy observation", "observed"),
+    "error/policy_input": ("what the policy saw", "input"),
     "episode/return": ("episode return", "return"),
     "episode/score": ("D4RL score", "reward"),
 }
@@ -51,6 +56,7 @@ def blueprint(tracked: str) -> rrb.Blueprint:
         rrb.TimeSeriesView(name="reward", origin="reward/step"),
         rrb.TimeSeriesView(name="return so far", origin="reward/return"),
         rrb.TimeSeriesView(name="d(s, a) of the action taken", origin="discriminator"),
+        rrb.TimeSeriesView(name="error vs the true state (rms over dims)", origin="error"),
         rrb.Horizontal(
             rrb.TimeSeriesView(name="episode return", origin="episode/return"),
             rrb.TimeSeriesView(name="D4RL score", origin="episode/score"),
@@ -143,7 +149,7 @@ class RerunRunWriter:
         self.rec.flush()
 
     def log_episode(self, episode: int, columns: dict[str, np.ndarray], updates: list[dict]) -> None:
-        """One episode: `columns` holds per-step arrays (global_step, qpos, kappa, p_expert, p_supp, reward, d)."""
+        """One episode: `columns` holds the per-step arrays of `rail.online.run.COLUMNS`."""
         steps = np.asarray(columns["global_step"], dtype=np.int64)
         n = len(steps)
         if n == 0:
@@ -168,6 +174,8 @@ class RerunRunWriter:
             "reward/step": reward,
             "reward/return": np.cumsum(reward),
             "discriminator/d": columns["d"],
+            "error/observed": rms_error(columns["observed"], columns["true_obs"]),
+            "error/policy_input": rms_error(columns["obs"], columns["true_obs"]),
         }
         for entity, values in series.items():
             self.rec.send_columns(
@@ -200,9 +208,22 @@ class RerunRunWriter:
         self.rec.disconnect()
 
 
+def rms_error(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per step, the root mean square over dims of values − truth (raw units)."""
+    return np.sqrt(np.mean((np.asarray(values, np.float64) - np.asarray(truth, np.float64)) ** 2, axis=-1))
+
+
 def _describe(u: dict) -> str:
-    return (
-        f"update {u['update']} ({u['trigger']}) at episode {u['episode']} step {u['step']}: "
-        f"{u['samples']} samples, disc loss {u['disc_loss_before']:.3f} -> {u['disc_loss_after']:.3f}, "
-        f"policy loss {u['policy_loss_before']:.3f} -> {u['policy_loss_after']:.3f}"
+    """The update's log line: the losses the method has (a NaN or null one is left out)."""
+    losses = [
+        f"{name} loss {u[f'{key}_before']:.3f} -> {u[f'{key}_after']:.3f}"
+        for name, key in (("disc", "disc_loss"), ("policy", "policy_loss"), ("model", "model_loss"))
+        if _finite(u.get(f"{key}_before")) and _finite(u.get(f"{key}_after"))
+    ]
+    return f"update {u['update']} ({u['trigger']}) at episode {u['episode']} step {u['step']}: " + ", ".join(
+        [f"{u['samples']} samples", *losses]
     )
+
+
+def _finite(value: float | None) -> bool:
+    return value is not None and bool(np.isfinite(value))
