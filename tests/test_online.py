@@ -411,6 +411,7 @@ def test_replay_refuses_an_unreadable_file_and_a_run_with_no_finished_episode(
         McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)
     with pytest.raises(RailError, match="no finished episode"):
         replay(empty, tmp_path / "empty.rrd")
+    assert episode_table(read_run(empty)).is_empty()  # the audit of such a run is an empty table
     old = tmp_path / "old.mcap"
     with old.open("wb") as fh:  # an older rail's steps: no noisy observation beside what the policy saw
         writer = McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)

@@ -19,7 +19,7 @@ def episode_table(log: RunLog) -> pl.DataFrame:
     """Per episode; where the steps hold the noisy observation, also how far it and what the policy saw lie
     from the true state (rms over the episode's steps and dims, raw units)."""
     per_episode = log.steps.group_by("episode").agg(pl.col("shifted").sum().alias("shifted_steps"))
-    errors = list(ERRORS) if "observed" in log.steps.columns else []
+    errors = list(ERRORS) if "observed" in log.steps.columns and log.steps.height else []
     if errors:
         per_episode = per_episode.join(
             _squared_errors(log.steps).group_by("episode").agg(pl.col(errors).mean().sqrt()), on="episode"
