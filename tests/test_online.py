@@ -395,7 +395,7 @@ def test_identical_runs_write_identical_files_and_wall_times_go_to_logs_timing(
     assert first.log_time == 1_767_225_600 * 10**9  # the run's start + sim time 0
 
 
-def test_replay_refuses_an_unreadable_file_and_a_run_with_no_finished_episode(
+def test_replay_and_audit_refuse_an_unreadable_file_and_a_run_with_no_finished_episode(
     in_repo: Path, tmp_path: Path
 ) -> None:
     from rail.cli import main
@@ -411,7 +411,9 @@ def test_replay_refuses_an_unreadable_file_and_a_run_with_no_finished_episode(
         McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)
     with pytest.raises(RailError, match="no finished episode"):
         replay(empty, tmp_path / "empty.rrd")
-    assert episode_table(read_run(empty)).is_empty()  # the audit of such a run is an empty table
+    assert episode_table(read_run(empty)).is_empty()
+    with pytest.raises(RailError, match=r"no finished episode.*nothing to audit"):
+        run_audit(empty, tmp_path / "audit")
     old = tmp_path / "old.mcap"
     with old.open("wb") as fh:  # an older rail's steps: no noisy observation beside what the policy saw
         writer = McapRunWriter(fh, metadata, obs_dim=11, act_dim=3, nq=6, start_ns=0)
@@ -421,6 +423,7 @@ def test_replay_refuses_an_unreadable_file_and_a_run_with_no_finished_episode(
     with pytest.raises(RailError, match=r"old\.mcap: its steps lack .*observed.*older rail"):
         replay(old, tmp_path / "old.rrd")
     assert main(["replay", str(empty), "--no-viewer", "--out", str(tmp_path / "empty.rrd")]) == 2
+    assert main(["audit", str(empty), "--out", str(tmp_path / "audit")]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["garbage.mcap", "old.mcap", "seed-0.partial.mcap"]
 
 

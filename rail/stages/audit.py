@@ -119,6 +119,8 @@ def run_audit(path: Path, out: Path | None) -> str:
 
 def _audit_run(path: Path, out: Path) -> str:
     log = read_run(path)
+    if log.episodes.is_empty():
+        raise RailError(f"{path}: holds no finished episode (the run stopped in its first); nothing to audit")
     episodes, updates = episode_table(log), update_table(log)
     run = log.run
     print(
