@@ -130,7 +130,7 @@ class KalmanEstimator:
         return self.x.copy()
 
     def _step_row(self, action: np.ndarray, obs: np.ndarray, alive: bool) -> np.ndarray:
-        """`step` for one episode, to float rounding (tested)."""
+        """`step` for one episode in compiled kernels; equal to it to float32 rounding (tested)."""
         s = self.s
         self.t += 1
         if alive:
