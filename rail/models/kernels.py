@@ -2,7 +2,8 @@
 
 Between two MuJoCo steps the caches are cold, and the fixed cost of each numpy call dominates on one row:
 measured in the run loop, the 5×256 policy took 49 µs through numpy and 14 µs here, the pair of GMM densities
-21 µs and 4 µs. Results equal the numpy paths to float rounding (tested). Compiled once, cached on disk.
+21 µs and 4 µs, a Kalman filter's step on Hopper 281 µs and 57 µs. Results equal the numpy paths to float
+rounding (tested). Compiled once, cached on disk.
 """
 
 from __future__ import annotations
