@@ -206,15 +206,18 @@ class LearnedProcess(Process):
         self.hidden = layers[:-1]
         self.w_out, self.b_out = layers[-1][0][:, :, dims], layers[-1][1][:, :, dims]
         self.n_obs = model.obs_dim
-        # one row: float32 (as trained), the output's scale and shift folded into the last layer, the input's
-        # z-scoring into the back chain's first factor (the forward pass z-scores in float64: no cancellation)
+
+    @functools.cached_property
+    def _row_factors(self) -> tuple[tuple, tuple, tuple]:
+        """Model 0's layers for `row` (a stack of one): float32 (as trained), the output's scale and shift
+        folded into the last layer, the input's z-scoring into the back chain's first factor (the forward
+        pass z-scores in float64: no cancellation). Built on the first row, not for batched stacks."""
         f32 = functools.partial(np.ascontiguousarray, dtype=np.float32)
         folded = [(w[0], b[0, 0]) for w, b in self.hidden]
         folded.append((self.w_out[0] * self.out_scale, self.b_out[0, 0] * self.out_scale + self.out_shift))
-        self.row_weights = tuple(f32(w) for w, _ in folded)
-        self.row_biases = tuple(f32(b) for _, b in folded)
         chain = [folded[0][0] / self.in_scale[:, None], *(w for w, _ in folded[1:])]
-        self.row_transposed = tuple(f32(w.T) for w in chain)
+        weights, biases = tuple(f32(w) for w, _ in folded), tuple(f32(b) for _, b in folded)
+        return weights, biases, tuple(f32(w.T) for w in chain)
 
     def __call__(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h = (np.concatenate([x, a], -1) - self.in_shift) / self.in_scale
@@ -231,9 +234,7 @@ class LearnedProcess(Process):
 
     def row(self, x: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h = ((np.concatenate([x, a]) - self.in_shift) / self.in_scale).astype(np.float32)
-        delta, jac = relu_mlp_jacobian_row(
-            h, self.row_weights, self.row_biases, self.row_transposed, self.n_obs
-        )
+        delta, jac = relu_mlp_jacobian_row(h, *self._row_factors, self.n_obs)
         return delta.astype(np.float64), jac.astype(np.float64)
 
 
