@@ -185,13 +185,13 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         data = data_spec(grid.params, env_id)
         by_env[env_id] = {m: grid.scores(data, m).get(space, {}) for m in methods}
         expert = grid.demonstrator(data).get(space, {})
+        by_method = metrics.setdefault(env_id, {})
         sigmas = sorted({s for per in by_env[env_id].values() for s in per}) or list(
             grid.params.evaluate.sigmas
         )
         for sigma in sigmas:
             row = {m: by_env[env_id][m].get(sigma, {}) for m in methods}
             top, reported = best_method(row), _paper_numbers(env_id, sigma)
-            by_method = metrics.setdefault(env_id, {})
             if expert.get(sigma):
                 ci = stats.mean_ci(_values(expert[sigma]))
                 by_method.setdefault("demonstrator", {})[f"sigma={sigma}"] = {"score": _interval_json(ci)}

@@ -11,6 +11,7 @@ import polars as pl
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.telemetry.mcap_log import RunLog, read_run
+from rail.telemetry.rerun_log import rms_error
 
 ERRORS = {"observed_rmse": "observed", "input_rmse": "obs"}  # column -> the step field it measures
 
@@ -29,17 +30,11 @@ def episode_table(log: RunLog) -> pl.DataFrame:
 
 
 def _squared_errors(steps: pl.DataFrame) -> pl.DataFrame:
-    """Per step: episode, and each ERRORS field's mean squared error over dims against the true state."""
-    truth = np.array(steps["true_obs"].to_list(), dtype=np.float64)
-    return pl.DataFrame(
-        {
-            "episode": steps["episode"],
-            **{
-                name: ((np.array(steps[field].to_list(), dtype=np.float64) - truth) ** 2).mean(1)
-                for name, field in ERRORS.items()
-            },
-        }
-    )
+    """Per step: episode, and each ERRORS field's mean squared error over dims against the true state (the
+    square of what the rerun recording plots)."""
+    truth = steps["true_obs"].to_list()
+    squared = {name: rms_error(steps[field].to_list(), truth) ** 2 for name, field in ERRORS.items()}
+    return pl.DataFrame({"episode": steps["episode"], **squared})
 
 
 def update_table(log: RunLog) -> pl.DataFrame:
