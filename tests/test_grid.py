@@ -10,10 +10,11 @@ import pytest
 
 from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Params, PolicyConfig, ZooConfig
 from rail.errors import RailError
+from rail.grid import store as store_module
 from rail.grid.executor import LocalExecutor
-from rail.grid.report import FarCell, far_lines, write_paper_report
+from rail.grid.report import FarCell, Grid, data_section, far_lines, write_paper_report
 from rail.grid.run import estimate_seconds, plan, plan_text, run_grid
-from rail.grid.spec import PaperConfig, load_paper, paper_cells
+from rail.grid.spec import PaperConfig, data_spec, load_paper, paper_cells
 from rail.grid.store import ResultStore
 from tests.conftest import REPO, tiny_demos
 
@@ -284,3 +285,29 @@ def test_cells_far_from_the_paper_are_listed_per_env_with_each_methods_sigmas_to
         "Hopper-v5: rail σ = 0 / 0.05: 64.8 / 26.4 vs 94.5 / 85.3; ccil σ = 0.2: 9.5 vs 53.7",
         "Ant-v5: ccil σ = 0.1: 59.7 vs 29.8",
     ]
+
+
+def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the_rebuild(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    params = tiny_params()
+    spec = data_spec(params, "Hopper-v5")
+    store = ResultStore(tmp_path)
+
+    def summary(score: float) -> dict:
+        tier = {"transitions": 100, "d4rl_score": score, "episodes": 1}
+        return {"tiers": {"expert": tier}, "roles": {"expert": "tqc"}, "gmm": {"expert": 2, "supp": 2}}
+
+    store.save_data(spec, summary(90.0))
+    monkeypatch.setattr(store_module, "cpu_name", lambda: "Other CPU")
+    store.save_data(spec, summary(90.0))  # the same build again: nothing to add
+    assert "rebuilds" not in store.data_record(spec)
+    store.save_data(spec, summary(88.0))
+    store.save_data(spec, summary(88.0))
+    record = store.data_record(spec)
+    assert store.load_data(spec) == summary(90.0)
+    assert record["rebuilds"] == [{"cpu": "Other CPU", "summary": summary(88.0)}]
+
+    text = data_section(Grid(tiny_paper(tmp_path), params, store))
+    assert "| Hopper-v5 | expert tqc | expert 100 (90) | 2 / 2 |" in text
+    assert "- Hopper-v5, on Other CPU: expert 100 (88)" in text

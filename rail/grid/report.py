@@ -338,22 +338,37 @@ def aggregate_section(
 
 def data_section(grid: Grid) -> str:
     """What each env's main data set turned out to be: the demonstrators' returns and the GMM sizes."""
-    rows = []
+    rows, rebuilt = [], []
     for env_id in grid.paper.envs:
-        summary = grid.store.load_data(data_spec(grid.params, env_id))
-        if summary is None:
+        record = grid.store.data_record(data_spec(grid.params, env_id))
+        if record is None:
             rows.append([env_id, "—", "—", "—"])
             continue
-        tiers = "; ".join(
-            f"{t} {s['transitions']:,} ({s['d4rl_score']:.0f})" for t, s in summary["tiers"].items()
-        )
+        summary = record["summary"]
         roles = summary.get("roles") or {}
         who = ", ".join(f"{k} {roles[k]}" for k in ("expert", "medium") if k in roles) or "—"
-        rows.append([env_id, who, tiers, f"{summary['gmm']['expert']} / {summary['gmm']['supp']}"])
-    return (
+        rows.append(
+            [env_id, who, _tiers_text(summary), f"{summary['gmm']['expert']} / {summary['gmm']['supp']}"]
+        )
+        rebuilt += [
+            f"- {env_id}, on {r['cpu']}: {_tiers_text(r['summary'])}" for r in record.get("rebuilds", [])
+        ]
+    text = (
         "Tiers: transitions (D4RL score of their mean episode return); K: GMM components (expert / supp):\n\n"
         + markdown_table(["env", "demonstrators", "tiers", "K"], rows)
     )
+    if rebuilt:
+        text += (
+            "\nRebuilt from the same settings on a node with another CPU, whose floats give other episodes (the "
+            'cells computed there rest on this build; README, "What reproduces"):\n\n'
+            + "\n".join(rebuilt)
+            + "\n"
+        )
+    return text
+
+
+def _tiers_text(summary: dict[str, Any]) -> str:
+    return "; ".join(f"{t} {s['transitions']:,} ({s['d4rl_score']:.0f})" for t, s in summary["tiers"].items())
 
 
 def regulariser_section(grid: Grid) -> str:

@@ -50,13 +50,29 @@ class ResultStore:
         return self.root / "data" / spec.env_id / f"{spec.key}.json"
 
     def save_data(self, spec: DataSpec, summary: dict[str, Any]) -> None:
-        """What a data set turned out to be (tiers' sizes and returns, GMM sizes), for the report."""
-        with atomic_path(self.data_path(spec)) as tmp:
-            tmp.write_text(json.dumps({"config": spec.config(), "summary": summary}, indent=1) + "\n")
+        """What a data set turned out to be (tiers' sizes and returns, GMM sizes), for the report. A node that
+        rebuilds it from the same configuration on another CPU gets other floats, so other episodes: the first
+        build's summary stays (the cells computed before rest on it) and each other one is added under
+        `rebuilds`, with the CPU it came from."""
+        path = self.data_path(spec)
+        if not path.exists():
+            record = {"config": spec.config(), "summary": summary}
+        else:
+            record = json.loads(path.read_text())
+            if summary in [record["summary"], *(r["summary"] for r in record.get("rebuilds", []))]:
+                return
+            record.setdefault("rebuilds", []).append({"cpu": cpu_name(), "summary": summary})
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(record, indent=1) + "\n")
 
     def load_data(self, spec: DataSpec) -> dict[str, Any] | None:
+        """The first build's summary (see `save_data`), or None."""
+        record = self.data_record(spec)
+        return record["summary"] if record else None
+
+    def data_record(self, spec: DataSpec) -> dict[str, Any] | None:
         path = self.data_path(spec)
-        return json.loads(path.read_text())["summary"] if path.exists() else None
+        return json.loads(path.read_text()) if path.exists() else None
 
     @property
     def costs_path(self) -> Path:
