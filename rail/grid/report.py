@@ -359,8 +359,8 @@ def data_section(grid: Grid) -> str:
     )
     if rebuilt:
         text += (
-            "\nRebuilt from the same settings on a node with another CPU, whose floats give other episodes (the "
-            'cells computed there rest on this build; README, "What reproduces"):\n\n'
+            '\nRebuilt from the same settings on another CPU, whose floats give other episodes (README, "What '
+            "reproduces\"); the cells computed there (costs.jsonl names each task's CPU) rest on that build:\n\n"
             + "\n".join(rebuilt)
             + "\n"
         )
