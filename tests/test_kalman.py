@@ -580,10 +580,11 @@ def test_the_online_learner_fits_the_filters_model_to_the_runs_next_estimates() 
 def test_each_online_method_is_compared_with_the_frozen_run_of_its_own_policy() -> None:
     from rail.methods.online import frozen_baseline
 
-    names = ["rail", "frozen", "gail", "ccil-kalman-frozen", "ccil-kalman-online"]
+    names = ["rail", "frozen-mean", "frozen", "gail", "ccil-kalman-frozen", "ccil-kalman-online"]
     assert [frozen_baseline(m, names) for m in names] == [
-        "frozen",
-        None,
+        "frozen",  # the frozen run that samples its actions, as rail does
+        "frozen",  # μ(s) against the same policy's sampled actions
+        None,  # the sampled-action baseline itself
         "frozen",
         None,
         "ccil-kalman-frozen",
@@ -596,12 +597,8 @@ def test_a_policy_that_does_not_learn_online_acts_with_its_mean_and_its_cells_sa
     from rail.grid.spec import data_spec, online_cell
     from rail.methods.online import act_of
 
-    assert [act_of(m, "sample") for m in ("rail", "frozen", "ccil-kalman-frozen", "ccil-kalman-online")] == [
-        "sample",
-        "sample",
-        "mean",
-        "mean",
-    ]
+    methods = ("rail", "frozen", "frozen-mean", "ccil-kalman-frozen", "ccil-kalman-online")
+    assert [act_of(m, "sample") for m in methods] == ["sample", "sample", "mean", "mean", "mean"]
     params = Params()
     data = data_spec(params, "Hopper-v5")
     cells = {m: online_cell(params, data, m, 0.1, "raw", (0,)) for m in ("frozen", "ccil-kalman-frozen")}

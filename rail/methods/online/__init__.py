@@ -125,9 +125,16 @@ def is_frozen(name: str) -> bool:
 
 
 def frozen_baseline(name: str, names: list[str]) -> str | None:
-    """The frozen method among `names` that deploys the policy `name` deploys (None if none, or `name` is it)."""
-    start = start_method(name)
-    return next((m for m in names if is_frozen(m) and start_method(m) == start and m != name), None)
+    """The frozen method among `names` that deploys the policy `name` deploys, acting as it acts where one
+    does; a frozen method's own baseline is one that acts by `online.act` (None if there is none)."""
+
+    def act(m: str) -> str | None:
+        return getattr(method_module(m), "ACT", None)  # None: online.act
+
+    frozen = [m for m in names if is_frozen(m) and start_method(m) == start_method(name) and m != name]
+    if is_frozen(name):
+        frozen = [m for m in frozen if act(m) is None]
+    return min(frozen, key=lambda m: act(m) != act(name), default=None)
 
 
 def settings_class(name: str) -> type | None:
