@@ -238,17 +238,21 @@ def test_a_recorded_run_logs_every_step_and_audits_and_replays(
 def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(in_repo: Path) -> None:
     params = tiny_online(episodes=1)
     summaries = {}
-    for method in ("frozen", "bc-online", "rail-noutm"):
+    for method in ("frozen", "frozen-mean", "bc-online", "rail-noutm"):
         run_online(params, "Hopper-v5", method, 0.1, 0)
         summaries[method] = json.loads(
             (in_repo / f"data/online/Hopper-v5/{method}/sigma-0.1/seed-0.json").read_text()
         )
-    assert summaries["frozen"]["summary"]["updates"] == 0
+    assert summaries["frozen"]["summary"]["updates"] == summaries["frozen-mean"]["summary"]["updates"] == 0
     steps = summaries["rail-noutm"]["summary"]["steps"]
     assert summaries["rail-noutm"]["summary"]["updates"] == steps // 3  # every N_ds = 3 steps, no detection
     logs = {m: read_run(in_repo / f"logs/online/Hopper-v5/{m}/sigma-0.1/seed-0.mcap") for m in summaries}
     first = {m: log.steps["action"][0].to_list() for m, log in logs.items()}
     assert first["frozen"] == first["bc-online"] == first["rail-noutm"]  # same policy, same first draw
+    assert first["frozen-mean"] != first["frozen"]  # μ(s), not a draw ...
+    assert (
+        logs["frozen-mean"].steps["obs"][0].to_list() == logs["frozen"].steps["obs"][0].to_list()
+    )  # ... at s_0
 
 
 class _Shift:
