@@ -72,28 +72,37 @@ class History:
         return np.concatenate([self.obs.reshape(*lead, -1), self.act.reshape(*lead, -1)], axis=-1)
 
 
+@dataclass(frozen=True)
+class Windows:
+    """D_E's rows as training windows: raw observations and actions, each row's window indices."""
+
+    obs: torch.Tensor  # (M, obs_dim)
+    act: torch.Tensor  # (M, act_dim)
+    idx: torch.Tensor  # (M, k) observation rows
+    aidx: torch.Tensor  # (M, k − 1) action rows, −1 before the start
+    past_dim: int  # action dims in the input (0: observations alone)
+
+    def draw(self, r: torch.Tensor, gen: torch.Generator, sigma_max: float, clean: float) -> torch.Tensor:
+        """The flattened inputs of rows `r` (seeds, batch), each window's noise σ ~ U[0, sigma_max] (0 for a
+        share `clean`)."""
+        s = torch.rand(*r.shape, 1, 1, generator=gen) * sigma_max
+        s = s * (torch.rand(*r.shape, 1, 1, generator=gen) >= clean)
+        clean_obs = self.obs[self.idx[r]]
+        window = clean_obs + s * torch.randn(clean_obs.shape, generator=gen)
+        past = (self.act[self.aidx[r].clamp(min=0)] * (self.aidx[r] >= 0).unsqueeze(-1))[..., : self.past_dim]
+        return torch.cat([window.flatten(2), past.flatten(2)], -1)
+
+
 def train(
-    policy: GaussianPolicy,
-    obs: torch.Tensor,
-    act: torch.Tensor,
-    rows: np.ndarray,
-    k: int,
-    args: argparse.Namespace,
-    cfg: PolicyConfig,
+    policy: GaussianPolicy, windows: Windows, rows: np.ndarray, cfg: PolicyConfig, args: argparse.Namespace
 ) -> None:
-    idx, aidx = (torch.as_tensor(a) for a in window_rows(args.episode, k))
+    """BC's NLL, every seed its own minibatches of D_E's training rows, fresh noise every step."""
     gen = torch.Generator().manual_seed(args.seed)
-    n = policy.net.n_models
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     rows_t = torch.as_tensor(rows)
     for step in range(cfg.steps):
-        r = rows_t[torch.randint(0, len(rows_t), (n, cfg.batch_size), generator=gen)]
-        s = torch.rand(n, cfg.batch_size, 1, 1, generator=gen) * args.sigma_max
-        s = s * (torch.rand(n, cfg.batch_size, 1, 1, generator=gen) >= args.clean)
-        window = obs[idx[r]] + s * torch.randn((*r.shape, k, obs.shape[1]), generator=gen)
-        past = (act[aidx[r].clamp(min=0)] * (aidx[r] >= 0).unsqueeze(-1))[..., : args.past_dim]
-        x = torch.cat([window.flatten(2), past.flatten(2)], -1)
-        loss = -policy.log_prob(x, act[r]).mean(-1)
+        r = rows_t[torch.randint(0, len(rows_t), (policy.net.n_models, cfg.batch_size), generator=gen)]
+        loss = -policy.log_prob(windows.draw(r, gen, args.sigma_max, args.clean), windows.act[r]).mean(-1)
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()
         opt.step()
@@ -120,12 +129,14 @@ def main() -> None:
     density = DensityModel.load(density_dir(args.env) / "density.npz")
     expert = np.flatnonzero(data.is_expert)
     rows = np.flatnonzero(~density.holdout[expert])  # positions within D_E of its training rows
-    args.episode = data.episode[expert]
-    obs, act = torch.as_tensor(data.obs[expert]), torch.as_tensor(data.action[expert])
     k, act_dim = args.window, data.action.shape[1]
-    args.past_dim = 0 if args.no_actions else act_dim
-    mean = np.r_[np.tile(density.obs_mean, k), np.zeros((k - 1) * args.past_dim)]
-    std = np.r_[np.tile(density.obs_std, k), np.ones((k - 1) * args.past_dim)]
+    past_dim = 0 if args.no_actions else act_dim
+    idx, aidx = (torch.as_tensor(a) for a in window_rows(data.episode[expert], k))
+    windows = Windows(
+        torch.as_tensor(data.obs[expert]), torch.as_tensor(data.action[expert]), idx, aidx, past_dim
+    )
+    mean = np.r_[np.tile(density.obs_mean, k), np.zeros((k - 1) * past_dim)]
+    std = np.r_[np.tile(density.obs_std, k), np.ones((k - 1) * past_dim)]
     policy = GaussianPolicy(
         n_models=args.seeds,
         obs_dim=len(mean),
@@ -138,7 +149,7 @@ def main() -> None:
         log_std_max=cfg.log_std_max,
     )
     t0 = time.monotonic()
-    train(policy, obs, act, rows, k, args, cfg)
+    train(policy, windows, rows, cfg, args)
     print(f"trained {args.seeds} seeds × {cfg.steps} steps in {time.monotonic() - t0:.0f} s", flush=True)
     policy.eval()
     for sigma in params.evaluate.sigmas:
@@ -150,7 +161,7 @@ def main() -> None:
             obs_std=density.obs_std,
             episodes=args.episodes,
             seed=TUNING_SEED,
-            estimator=History(k, args.past_dim),
+            estimator=History(k, past_dim),
         )
         per_seed = d4rl_score(args.env, returns).mean(1)
         print(
