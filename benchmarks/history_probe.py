@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from denoise_probe import window_rows as denoise_window_rows  # a sibling script of benchmarks/
 
 from rail.config import PolicyConfig, load_params
 from rail.data.offline import load_offline
@@ -35,14 +36,9 @@ TUNING_SEED = 8919  # the probes' evaluation seed (docs/kalman.md), not the prot
 
 
 def window_rows(episode: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """(M, k) row indices of each row's last k observations within its episode (the first repeated before
-    its start) and (M, k − 1) of the actions that led to the k − 1 later ones (−1: before the start, none)."""
-    m = len(episode)
-    first = np.r_[True, episode[1:] != episode[:-1]]
-    start = np.maximum.accumulate(np.where(first, np.arange(m), 0))
-    idx = np.maximum(np.arange(m)[:, None] - np.arange(k - 1, -1, -1)[None], start[:, None])
-    actions = np.arange(m)[:, None] - np.arange(k - 1, 0, -1)[None]  # a_{t-k+1} .. a_{t-1}
-    return idx, np.where(actions >= start[:, None], actions, -1)
+    """`denoise_probe.window_rows`'s windows, the actions from before an episode's start marked −1."""
+    idx, aidx = denoise_window_rows(episode, episode, episode, k)
+    return idx, np.where(aidx >= idx[:, :1], aidx, -1)
 
 
 @dataclass
