@@ -122,6 +122,7 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     first = run_grid(paper, params, LocalExecutor(), log=lambda _: None)
     assert len(first.missing) == len(first.cells) == 27
     files = {c.key: store.path(c).read_bytes() for c in first.cells}
+    builds = sum(c["task"] == "prepare" for c in store.costs())
     lost = next(c for c in first.cells if c.kind == "offline" and c.method == "rail")
     store.path(lost).unlink()  # as if the grid had stopped before this cell
     text = plan_text(plan(paper, params, store), params, store, workers=2)
@@ -135,11 +136,13 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     assert [c.key for c in second.missing] == [lost.key]
     # the cell and what it needs: its data set and its discriminator, nothing else
     assert [line.split("]")[1].split()[0] for line in lines[1:]] == ["prepare", "discriminate", "offline"]
-    # the discriminator was kept in this node's cache by the first run (it fed other tasks): not trained again
-    assert lines[2].endswith("(from this node's cache)") and "(from this node's cache)" not in lines[3]
+    # the data set and the discriminator were kept in this node's cache by the first run: not built again
+    assert all(line.endswith("(from this node's cache)") for line in lines[1:3])
+    assert "(from this node's cache)" not in lines[3]
     assert store.path(lost).read_bytes() == files[lost.key]  # the same bytes again, on one machine
     assert not run_grid(paper, params, LocalExecutor(), log=lambda _: None).missing
     costs = store.costs()
+    assert sum(c["task"] == "prepare" for c in costs) == builds  # a cache hit measures no build
     assert {c["task"] for c in costs} == {
         "prepare",
         "discriminate",

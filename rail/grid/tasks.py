@@ -96,12 +96,14 @@ def prepare(spec: Any, cache: str) -> Output:
     """An env's data set (demos + density model), from this node's cache `cache/<key>/` or built into it.
     The cache is scratch, never versioned; either way the arrays are read back from its files."""
     folder = Path(cache) / spec.key
-    if not (folder / "summary.json").exists():
+    hit = (folder / "summary.json").exists()
+    if not hit:
         _build_data(spec, folder)
     data = load_offline(folder / spec.env_id, spec.env_id)
     density = DensityModel.load(folder / "density.npz")
     density.check(data, folder / "density.npz")
-    return Output(json.loads((folder / "summary.json").read_text()), TrainingSet(data, density))
+    summary = json.loads((folder / "summary.json").read_text())
+    return Output(summary, TrainingSet(data, density), {"cached": hit})
 
 
 def _build_data(spec: Any, folder: Path) -> None:
