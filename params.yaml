@@ -83,6 +83,7 @@ online:
   noise_space: raw          # [decision] the headline protocol, as evaluate.noise_spaces
   episodes: 20              # lifelong: the policy and discriminator carry over between episodes
   act: sample               # [decision] a ~ pi(.|s); with mu(s) weighted BC would clone its own mean (no signal)
+  temperature: 0.25         # [decision] tau of "tempered" actions mu(s) + tau*sigma(s)*eps (rail-tempered, frozen-tempered); set before any run, not swept
   kappa_threshold: 0.4      # kappa_TH, the paper's grid-search optimum
   kappa_combine: mean       # [decision] kappa = mean(P_E, P_S) (the paper) | max
   n_ds: 20                  # consecutive shifted steps that trigger an update

@@ -42,14 +42,14 @@ def main() -> None:
     records, seen = [], []
     obs, info = env.reset(seed=0)
     t0 = time.perf_counter()
-    choose_action(actor, obs, np.random.default_rng(), "sample", low, high)  # compiles, or loads the cache
+    choose_action(actor, obs, np.random.default_rng(), 1.0, low, high)  # compiles, or loads the cache
     spec.scorer(obs)
     print(f"compiled kernels ready in {time.perf_counter() - t0:.2f} s (once per process)")
     true_obs, dt = info["true_obs"], float(env.unwrapped.dt)  # type: ignore[attr-defined]
     clock = time.perf_counter
     for t in range(args.steps):
         t0 = clock()
-        action = choose_action(actor, obs, rng, "sample", low, high)
+        action = choose_action(actor, obs, rng, 1.0, low, high)
         t1 = clock()
         t2 = clock()
         kappa, p_e, p_s = spec.scorer(obs)

@@ -335,8 +335,10 @@ class OnlineConfig:
     seeds: list[int] = field(default_factory=lambda: [0])  # offline seeds deployed (each a separate run)
     noise_space: Literal["std", "raw"] = "raw"  # [decision] as evaluate.noise_spaces; raw is the headline
     episodes: int = 20  # per run; the policy and discriminator carry over between them
-    act: Literal["sample", "mean"] = "sample"  # [decision] sample a ~ π(·|s): weighted BC on μ(s) alone
-    #   would clone the policy's own mean, a fixed point with nothing to learn
+    act: Literal["sample", "mean", "tempered"] = "sample"  # [decision] sample a ~ π(·|s): weighted BC on μ(s)
+    #   alone would clone the policy's own mean, a fixed point with nothing to learn
+    temperature: float = 0.25  # [decision] τ of "tempered" actions μ(s) + τ·σ(s)·ε (methods acting so),
+    #   fixed before any run, not swept
     kappa_threshold: float = 0.4  # κ_TH (the paper's grid-search optimum)
     kappa_combine: Literal["mean", "max"] = "mean"  # [decision] κ = mean(P_E, P_S) (paper) or max
     n_ds: int = 20  # N_ds: consecutive shifted steps that trigger an update
@@ -358,6 +360,7 @@ class OnlineConfig:
         _check(self.episodes >= 1, "episodes", "must be >= 1")
         _check(0 <= self.kappa_threshold <= 1, "kappa_threshold", "must be in [0, 1]")
         _check(self.n_ds >= 1, "n_ds", "must be >= 1")
+        _check(0 < self.temperature <= 1, "temperature", "must be in (0, 1]")
         _check(self.buffer_size >= self.n_ds, "buffer_size", "must be >= n_ds")
         _check(self.disc_steps >= 0 and self.policy_steps >= 0, "disc_steps", "steps must be >= 0")
         _check(self.batch_size >= 2, "batch_size", "must be >= 2")

@@ -21,7 +21,8 @@ from mcap.reader import make_reader
 from mcap.records import Footer
 from mcap.stream_reader import StreamReader
 
-from rail.config import DensityConfig, DiscriminatorConfig, OnlineConfig, Params, PolicyConfig
+from rail.config import DensityConfig, DiscriminatorConfig, OnlineConfig, Params, PolicyConfig, from_dict
+from rail.errors import RailError
 from rail.models.density import GMMDensity, InclusionTable
 from rail.models.nets import Discriminator, select_model
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
@@ -238,7 +239,7 @@ def test_a_recorded_run_logs_every_step_and_audits_and_replays(
 def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(in_repo: Path) -> None:
     params = tiny_online(episodes=1)
     summaries = {}
-    for method in ("frozen", "frozen-mean", "bc-online", "rail-noutm"):
+    for method in ("frozen", "frozen-mean", "frozen-tempered", "bc-online", "rail-noutm"):
         run_online(params, "Hopper-v5", method, 0.1, 0)
         summaries[method] = json.loads(
             (in_repo / f"data/online/Hopper-v5/{method}/sigma-0.1/seed-0.json").read_text()
@@ -253,6 +254,39 @@ def test_every_method_starts_from_the_same_policy_and_only_frozen_never_updates(
     assert (
         logs["frozen-mean"].steps["obs"][0].to_list() == logs["frozen"].steps["obs"][0].to_list()
     )  # ... at s_0
+    mean, sampled, tempered = (np.array(first[m]) for m in ("frozen-mean", "frozen", "frozen-tempered"))
+    inside = np.abs(sampled) < 1  # not clipped to Hopper's action box
+    assert inside.any() and not np.allclose(tempered, mean)  # the same draw ε, at a quarter of σ(s)
+    assert np.allclose(
+        tempered[inside], (mean + params.online.temperature * (sampled - mean))[inside], atol=1e-5
+    )
+
+
+def test_tempered_actions_have_their_own_baseline_and_only_their_cells_carry_the_temperature() -> None:
+    from rail.config import Params
+    from rail.grid.spec import data_spec, online_cell
+    from rail.methods.online import act_of, action_scale, frozen_baseline
+
+    names = ["rail", "rail-tempered", "frozen", "frozen-mean", "frozen-tempered"]
+    assert [frozen_baseline(m, names) for m in names] == [
+        "frozen",
+        "frozen-tempered",
+        None,
+        "frozen",
+        "frozen",
+    ]
+    assert [action_scale(act_of(m, "sample"), 0.25) for m in names] == [1.0, 0.25, 1.0, 0.0, 0.25]
+    params = Params()
+    hotter = dataclasses.replace(params, online=dataclasses.replace(params.online, temperature=0.5))
+    data = data_spec(params, "Hopper-v5")
+
+    def key(method: str, p: Params) -> str:
+        return online_cell(p, data, method, 0.1, "raw", (0,)).key
+
+    assert key("frozen", hotter) == key("frozen", params)  # τ is no part of a sampling cell
+    assert key("frozen-tempered", hotter) != key("frozen-tempered", params)
+    with pytest.raises(RailError, match=r"params.yaml: field 'online.temperature': must be in \(0, 1\]"):
+        from_dict(OnlineConfig, {"temperature": 0.0}, source="params.yaml", prefix="online.")
 
 
 class _Shift:

@@ -621,9 +621,10 @@ def _online_text(
     text = (
         "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
         "the same offline policy deployed frozen, acting as the method acts (a method without a learner: `frozen` "
-        "for RAIL's; `frozen-mean`'s is to `frozen`, what sampling the actions costs) [95% CI], * = excludes 0; "
+        "for RAIL's; `frozen-mean`'s and `frozen-tempered`'s are to `frozen`: what sampling the actions costs "
+        f"against μ(s) and against μ(s) + {grid.params.online.temperature}·σ(s)·ε) [95% CI], * = excludes 0; "
         "updates, gradient steps and update wall seconds "
-        "(this machine's, costs.jsonl) per run; shifted: steps with κ < κ_TH.\n\n"
+        "(on the CPU that ran the cell, costs.jsonl) per run; shifted: steps with κ < κ_TH.\n\n"
         + markdown_table(
             ["env", "σ", "method", "score", "Δ frozen", "updates", "gradient steps", "update s", "shifted"],
             rows,

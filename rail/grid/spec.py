@@ -255,9 +255,12 @@ def online_cell(
     params: Params, data: DataSpec, method: str, sigma: float, space: str, seeds: tuple[int, ...]
 ) -> Cell:
     """A method's runs at one σ: RAIL's discriminator of each seed, and the policy of its START method."""
-    online = {
-        k: v for k, v in dataclasses.asdict(params.online).items() if k not in ("methods", "sigmas", "seeds")
-    } | {"noise_space": space, "act": act_of(method, params.online.act)}
+    act = act_of(method, params.online.act)
+    leave_out = ("methods", "sigmas", "seeds", "temperature")  # τ is in the key of tempered cells only
+    online = {k: v for k, v in dataclasses.asdict(params.online).items() if k not in leave_out}
+    online |= {"noise_space": space, "act": act}
+    if act == "tempered":
+        online["temperature"] = params.online.temperature
     rail = offline_cell(params, data, DEFAULT_START, seeds).settings
     offline = {k: rail[k] for k in ("policy", "discriminator")}
     start = start_method(method)

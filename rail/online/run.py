@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from rail.envs import ObservationNoise, d4rl_score, episode_seed
 from rail.evaluation import Estimator, EstimatorSpec
-from rail.methods.online import Act, Learner, Transition
+from rail.methods.online import Learner, Transition
 from rail.models.nets import Discriminator, GaussianPolicy
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
 from rail.online.shift import ShiftScorer, UpdateTimeManager
@@ -41,7 +41,7 @@ class RunSpec:
     episodes: int
     seed: int  # episode starts and noise draws (the same for every method)
     action_seed: int
-    act: Act
+    act_scale: float  # τ: a = μ(s) + τ·σ(s)·ε (1: a ~ π(·|s), 0: μ(s))
     env_id: str
     estimator: EstimatorSpec | None = None  # the policy acts on its estimate; a new filter every episode
 
@@ -61,10 +61,15 @@ NO_MODEL_LOSS = {"model_loss_before": float("nan"), "model_loss_after": float("n
 
 
 def choose_action(
-    actor: NumpyPolicy, obs: np.ndarray, rng: np.random.Generator, act: Act, low: np.ndarray, high: np.ndarray
+    actor: NumpyPolicy,
+    obs: np.ndarray,
+    rng: np.random.Generator,
+    scale: float,
+    low: np.ndarray,
+    high: np.ndarray,
 ) -> np.ndarray:
-    """a ~ π(·|s) (or μ(s)), clipped to [low, high]."""
-    noise = rng.standard_normal(actor.act_dim) if act == "sample" else np.zeros(actor.act_dim)
+    """μ(s) + scale·σ(s)·ε clipped to [low, high]: a ~ π(·|s) at scale 1, μ(s) at 0 (which draws nothing)."""
+    noise = rng.standard_normal(actor.act_dim) * scale if scale else np.zeros(actor.act_dim)
     return actor.act(obs, noise, low, high)
 
 
@@ -161,7 +166,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
         ret, shifted_steps, step = 0.0, 0, 0
         while True:
             kappa, p_e, p_s = spec.scorer(obs)
-            sampled = choose_action(actor, obs, rng, spec.act, -unbounded, unbounded)
+            sampled = choose_action(actor, obs, rng, spec.act_scale, -unbounded, unbounded)
             action = np.clip(sampled, low, high)
             counted, shifted, triggered = spec.utm.step(kappa)
             qpos = sim.qpos.copy()

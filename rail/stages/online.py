@@ -24,7 +24,15 @@ from rail.envs import ObservationNoise, make_env
 from rail.errors import RailError
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
-from rail.methods.online import DEFAULT_START, Context, act_of, is_frozen, method_module, method_settings
+from rail.methods.online import (
+    DEFAULT_START,
+    Context,
+    act_of,
+    action_scale,
+    is_frozen,
+    method_module,
+    method_settings,
+)
 from rail.models.nets import Discriminator, GaussianPolicy, load_model, select_model
 from rail.online.run import RunResult, RunSpec, run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
@@ -164,7 +172,7 @@ def build_run(
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
-        act=act_of(run.method, cfg.act),
+        act_scale=action_scale(act_of(run.method, cfg.act), cfg.temperature),
         env_id=run.env_id,
         estimator=estimator,
     )

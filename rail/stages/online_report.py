@@ -58,11 +58,12 @@ def update_seconds(env_id: str, method: str, sigma: float, seeds: list[int]) -> 
 def run_online_report(params: Params) -> str:
     cfg = params.online
     metrics: dict[str, Any] = {}
+    acts = {"sample": "sampled from π", "mean": "μ(s)", "tempered": f"μ(s) + {cfg.temperature}·σ(s)·ε"}
     lines = [
         "# Online adaptation\n\n",
         f"Lifelong runs of {cfg.episodes} episodes from the offline RAIL policy ({cfg.noise_space} noise, "
         f"κ_TH = {cfg.kappa_threshold}, N_ds = {cfg.n_ds}, {cfg.disc_steps}+{cfg.policy_steps} gradient steps per "
-        f"update, actions {'sampled from π' if cfg.act == 'sample' else 'μ(s)'}). Return and D4RL score: mean over "
+        f"update, actions {acts[cfg.act]} unless a method acts otherwise). Return and D4RL score: mean over "
         "seeds of each run's mean over its episodes (± std across seeds); updates and gradient steps per run "
         "(update wall time: `rail online-report` prints it from logs/timing).\n",
     ]

@@ -7,8 +7,8 @@ update-time manager's count of shifted steps and records every step. A method mo
 - `learner(ctx: Context) -> Learner`: what learns from the run's own experience; a frozen method has none;
 - optionally `START`: the offline method whose policy it deploys, with that policy's state estimator if it
   has one (the policy then sees the estimate, and so does the learner); `rail` where absent;
-- optionally `ACT`: how it acts ("sample" | "mean"), where not `online.act` (a method whose policy does not
-  learn acts as the offline evaluation does, with μ(s));
+- optionally `ACT`: how it acts ("sample" | "mean" | "tempered"), where not `online.act` (a method whose
+  policy does not learn acts as the offline evaluation does, with μ(s));
 - if it has settings of its own, a `Settings` dataclass: params.yaml `online_methods: {NAME: {...}}` fills it,
   it reaches `learner` as `ctx.options`, and only this method's grid cells have it in their key.
 Adding a method = adding a module here: no stage and no config change.
@@ -26,7 +26,8 @@ import numpy as np
 
 from rail.errors import RailError
 
-Act = Literal["sample", "mean"]  # a ~ π(·|s), or μ(s)
+# a = μ(s) + τ·σ(s)·ε, ε ~ N(0, I), with τ = 1 ("sample"), 0 ("mean") or `online.temperature` ("tempered")
+Act = Literal["sample", "mean", "tempered"]
 
 if TYPE_CHECKING:
     from rail.config import OnlineConfig
@@ -117,6 +118,11 @@ def act_of(name: str, default: Act) -> Act:
     if act not in get_args(Act):
         raise RailError(f"online method {name!r}: ACT = {act!r}, not one of {get_args(Act)}")
     return act
+
+
+def action_scale(act: Act, temperature: float) -> float:
+    """τ, the scale of σ(s) in the action the policy takes."""
+    return {"sample": 1.0, "mean": 0.0, "tempered": temperature}[act]
 
 
 def is_frozen(name: str) -> bool:
