@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -66,7 +67,9 @@ def _task(root: str, threads: int) -> Iterator[None]:
         os.chdir(root)
     torch.set_num_threads(threads)
     try:
-        with threadpool_limits(threads):
+        with threadpool_limits(threads), warnings.catch_warnings():
+            # a Ray task's array inputs come from the object store read-only, and no task writes its inputs
+            warnings.filterwarnings("ignore", "The given NumPy array is not writable", UserWarning)
             yield
     finally:
         os.chdir(cwd)
