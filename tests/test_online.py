@@ -465,11 +465,23 @@ def test_replay_and_audit_refuse_an_unreadable_file_and_a_run_with_no_finished_e
     assert sorted(p.name for p in tmp_path.iterdir()) == ["garbage.mcap", "old.mcap", "seed-0.partial.mcap"]
 
 
-def test_the_online_stage_refuses_an_unknown_seed_and_a_missing_policy(in_repo: Path, tmp_path: Path) -> None:
+def test_the_online_stage_refuses_an_unknown_seed_a_foreign_discriminator_and_a_missing_policy(
+    in_repo: Path, tmp_path: Path
+) -> None:
     from rail.errors import RailError
+    from rail.models.nets import read_model, write_payload
 
     with pytest.raises(RailError, match="seed 7"):
         run_online(tiny_online(), "Hopper-v5", "rail", 0.1, 7)
+    shutil.copytree(in_repo / "data", tmp_path / "foreign" / "data")
+    disc = tmp_path / "foreign" / "data" / "discriminator" / "Hopper-v5" / "rail" / "model.pt"
+    payload = read_model(disc)
+    write_payload(disc, {**payload, "extra": {**payload["extra"], "fingerprint": "another env's demos"}})
+    os.chdir(tmp_path / "foreign")
+    with pytest.raises(
+        RailError, match=r"discriminator/Hopper-v5/rail/model.pt: trained on other demonstrations"
+    ):
+        run_online(tiny_online(), "Hopper-v5", "rail", 0.1, 0)
     shutil.copytree(in_repo / "data" / "demos", tmp_path / "data" / "demos")
     shutil.copytree(in_repo / "data" / "density", tmp_path / "data" / "density")
     os.chdir(tmp_path)

@@ -240,3 +240,23 @@ def test_the_coverage_gain_row_pairs_the_last_set_with_the_first_by_seed() -> No
     assert label == "ME+M+R − ME"
     assert hopper.startswith("-6.0 [") and hopper.endswith("]*")  # −5, −6, −7: every seed lower
     assert ant == "—"  # one set without the env's cells
+
+
+def test_the_verdict_line_ranks_rail_against_the_methods_deploying_its_policy_frozen_first() -> None:
+    from rail.grid.report import verdict_line
+
+    rail = {0: 10.0, 1: 12.0, 2: 11.0}
+    score = {
+        "rail": rail,
+        "bc-online": {s: v + 1.0 for s, v in rail.items()},  # rail − bc-online = −1 on every seed
+        "frozen": {s: v - 2.0 for s, v in rail.items()},  # +2 on every seed
+        "gail": {0: 9.0, 1: 13.0, 2: 11.0},  # +1, −1, 0: no difference
+        "ccil-kalman-frozen": {0: 90.0, 1: 91.0, 2: 92.0},  # deploys another policy: not compared
+    }
+    line = verdict_line("Hopper-v5, σ = 0.1", score)
+    assert line is not None and line.startswith(
+        "- Hopper-v5, σ = 0.1: rail beats frozen +2.0 [+2.0, +2.0]; below bc-online -1.0 [-1.0, -1.0]; "
+        "within noise of gail +0.0 ["
+    )
+    assert "ccil-kalman" not in line
+    assert verdict_line("Hopper-v5, σ = 0.1", {"rail": rail}) is None

@@ -33,7 +33,7 @@ from rail.grid.spec import (
 )
 from rail.grid.store import ResultStore
 from rail.io import atomic_path
-from rail.methods.online import frozen_baseline
+from rail.methods.online import frozen_baseline, start_method
 from rail.paper import COVERAGE, OFFLINE, OURS_TO_PAPER, REGULARISER, SIGMAS, STABILITY
 from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
@@ -134,6 +134,24 @@ def pairwise_line(label: str, score: dict[str, Scores]) -> str:
         f"- {label}: real: {', '.join(real) or 'none'}; within noise (seeds that would resolve it at this "
         f"spread): {', '.join(noise) or 'none'}"
     )
+
+
+def verdict_line(label: str, score: dict[str, Scores], method: str = "rail") -> str | None:
+    """Plainly, whether `method`'s online phase beats each other method deploying the same offline policy
+    (its frozen baseline first): the seed-paired difference `method` − other with its 95% CI."""
+    others = [m for m in score if m != method and start_method(m) == start_method(method)]
+    frozen = frozen_baseline(method, list(score))
+    others.sort(key=lambda m: m != frozen)
+    groups: dict[str, list[str]] = {"beats": [], "below": [], "within noise of": []}
+    for other in others:
+        diff = _paired(score[method], score[other])
+        if diff is not None:
+            side = "within noise of" if not diff.excludes(0.0) else "beats" if diff.mean > 0 else "below"
+            groups[side].append(f"{other} {diff.text(signed=True)}")
+    if not any(groups.values()):
+        return None
+    parts = [f"{side} {', '.join(items)}" for side, items in groups.items() if items]
+    return f"- {label}: {method} {'; '.join(parts)}"
 
 
 def _seeds_text(needed: int | None) -> str:
@@ -533,7 +551,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     """Per env and σ: each method's mean score over its episodes, the paired difference to `frozen`, update
     counts, the shifted fraction; the learning-stability table; RAIL vs RAIL-UTM."""
     cfg, n = grid.paper.online, len(grid.paper.seeds)
-    rows, stability, utm, curves, pairwise = [], {}, [], {}, []
+    rows, stability, utm, curves, pairwise, verdicts = [], {}, [], {}, [], []
     costs = grid.store.costs()
     for env_id in grid.paper.envs:
         for sigma in cfg.sigmas:
@@ -544,6 +562,8 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
             seconds = _update_seconds(costs, env_id, online_variant(sigma, space))
             if sum(bool(r) for r in runs.values()) >= 2:
                 pairwise.append(pairwise_line(f"{env_id}, σ = {sigma:g}", score))
+            if runs.get("rail") and (verdict := verdict_line(f"{env_id}, σ = {sigma:g}", score)):
+                verdicts.append(verdict)
             for m in (m for m in cfg.methods if runs[m]):
                 curves.setdefault((env_id, sigma), {})[m] = np.array(
                     [[e["score"] for e in runs[m][s]] for s in sorted(runs[m])]
@@ -565,7 +585,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     if not rows:
         return "No online cell computed yet.\n"
     _online_figure(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
-    return _online_text(grid, rows, pairwise, stability, utm, figure)
+    return _online_text(grid, rows, pairwise, verdicts, stability, utm, figure)
 
 
 @dataclass(frozen=True)
@@ -613,6 +633,7 @@ def _online_text(
     grid: Grid,
     rows: list[list[str]],
     pairwise: list[str],
+    verdicts: list[str],
     stability: dict[str, dict[str, Scores]],
     utm: list[list[str]],
     figure: Path,
@@ -629,7 +650,10 @@ def _online_text(
             ["env", "σ", "method", "score", "Δ frozen", "updates", "gradient steps", "update s", "shifted"],
             rows,
         )
-        + "\nSeed-paired differences between every two methods (score points):\n\n"
+        + "\nDoes RAIL's online phase beat its frozen policy and the methods deploying the same offline policy? "
+        "rail − method, seed-paired [95% CI]; beats / below: the CI excludes 0, within noise: it does not.\n\n"
+        + "\n".join(verdicts)
+        + "\n\nSeed-paired differences between every two methods (score points):\n\n"
         + "\n".join(pairwise)
         + f"\n\n![online](paper/{figure.name})\n\n"
         f"Learning stability, σ = {max(cfg.sigmas):g}: mean |score − EMA(score)| over a run's episodes (EMA α = "

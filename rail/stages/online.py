@@ -71,6 +71,23 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _offline_model(path: Path, data: OfflineData, params: Params, run: Run) -> Any:
+    """The stacked offline network at `path`, refused unless it was trained on these demonstrations (another
+    env's or stale ones have another fingerprint) for params.yaml's seeds, among which is the run's."""
+    model = load_model(path, obs_dim=data.obs.shape[1], act_dim=data.action.shape[1])
+    if model.extra.get("fingerprint") != data.fingerprint:
+        raise RailError(
+            f"{path}: trained on other demonstrations (another env's, or stale); rerun `dvc repro`"
+        )
+    seeds = model.kwargs["seeds"]
+    if run.seed not in params.seeds or len(seeds) != len(params.seeds):
+        raise RailError(
+            f"{path}: holds {len(seeds)} seeds' models for params.yaml 'seeds' = {params.seeds}; seed "
+            f"{run.seed} must be among them (rerun `dvc repro`)"
+        )
+    return model
+
+
 def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]]]:
     """Everything a run needs, from the offline outputs; and the MCAP metadata that identifies them."""
     cfg = params.online
@@ -80,17 +97,9 @@ def prepare(params: Params, run: Run) -> tuple[RunSpec, dict[str, dict[str, str]
     density.check(data, density_path)
     policy_path = policy_dir(run.env_id, DEFAULT_START) / "model.pt"
     disc_path = discriminator_dir(run.env_id, DEFAULT_START) / "model.pt"
-    obs_dim, act_dim = data.obs.shape[1], data.action.shape[1]
-    stacked_policy = load_model(policy_path, obs_dim=obs_dim, act_dim=act_dim)
-    stacked_disc = load_model(disc_path, obs_dim=obs_dim, act_dim=act_dim)
-    if stacked_policy.extra.get("fingerprint") != data.fingerprint:
-        raise RailError(f"{policy_path}: trained on other demonstrations (stale); rerun `dvc repro`")
-    seeds = stacked_policy.kwargs["seeds"]
-    if run.seed not in params.seeds or len(seeds) != len(params.seeds):
-        raise RailError(
-            f"{policy_path}: holds seeds for params.yaml 'seeds' = {len(seeds)} models; seed {run.seed} "
-            "is not among the offline seeds (rerun `dvc repro`)"
-        )
+    stacked_policy, stacked_disc = (
+        _offline_model(path, data, params, run) for path in (policy_path, disc_path)
+    )
     k = params.seeds.index(run.seed)
     weights = load_weights(run.env_id, DEFAULT_START, data.fingerprint, len(params.seeds))[k]
     options = method_settings(run.method, params.online_methods)
