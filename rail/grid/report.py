@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
@@ -33,7 +34,7 @@ from rail.grid.spec import (
 )
 from rail.grid.store import ResultStore
 from rail.io import atomic_path
-from rail.methods.online import frozen_baseline, start_method
+from rail.methods.online import frozen_baseline, is_frozen, start_method
 from rail.paper import COVERAGE, OFFLINE, OURS_TO_PAPER, REGULARISER, SIGMAS, STABILITY
 from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
@@ -721,6 +722,12 @@ def _utm_row(
     ]
 
 
+def _distinct_colours(n: int) -> list[Any]:
+    """n colours no two of which are alike (tab10's, then black, then Dark2's; tab20's pale pairs are not)."""
+    palette = [*colormaps["tab10"].colors, "black", *colormaps["Dark2"].colors]
+    return [palette[k % len(palette)] for k in range(n)]
+
+
 def _online_figure(
     curves: dict[tuple[str, float], dict[str, np.ndarray]], envs: list[str], sigmas: list[float], path: Path
 ) -> None:
@@ -728,13 +735,17 @@ def _online_figure(
     (a panel without a cell says so)."""
     fig = Figure(figsize=(5.5 * len(sigmas), 3.6 * len(envs)), layout="constrained")
     axes = fig.subplots(len(envs), len(sigmas), squeeze=False)
-    colours = {m: f"C{k}" for k, m in enumerate(dict.fromkeys(m for ms in curves.values() for m in ms))}
+    methods_drawn = dict.fromkeys(m for ms in curves.values() for m in ms)
+    colours = dict(zip(methods_drawn, _distinct_colours(len(methods_drawn)), strict=True))
     for (env_id, sigma), methods in curves.items():
         ax = axes[envs.index(env_id)][sigmas.index(sigma)]
         for m, scores in methods.items():  # (seeds, episodes)
             x = np.arange(1, scores.shape[1] + 1)
             ci = [stats.mean_ci(scores[:, t]) for t in range(scores.shape[1])]
-            ax.plot(x, [c.mean for c in ci], color=colours[m], label=m)
+            style = (
+                "--" if is_frozen(m) else "-"
+            )  # a frozen method: the baseline its learners are read against
+            ax.plot(x, [c.mean for c in ci], style, color=colours[m], label=m)
             ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], color=colours[m], alpha=0.15)
         seeds = sorted({scores.shape[0] for scores in methods.values()})
         title = f"{env_id}, σ = {sigma:g} ({'/'.join(map(str, seeds))} seeds)"
