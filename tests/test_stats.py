@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,13 @@ def test_the_verdict_line_ranks_rail_against_the_methods_deploying_its_policy_fr
     )
     assert "ccil-kalman" not in line
     assert verdict_line("Hopper-v5, σ = 0.1", {"rail": rail}) is None
+
+
+def testonline_figures_are_one_per_deployed_policy(tmp_path: Path) -> None:
+    from rail.grid.report import online_figures
+
+    scores = np.arange(6.0).reshape(2, 3)  # (seeds, episodes)
+    curves = {("Hopper-v5", 0.1): {"rail": scores, "frozen": scores, "ccil-kalman-frozen": scores + 50}}
+    paths = online_figures(curves, ["Hopper-v5"], [0.1], tmp_path / "online-raw.png")
+    assert [p.name for p in paths] == ["online-raw.png", "online-raw-ccil-kalman.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)

@@ -34,7 +34,7 @@ from rail.grid.spec import (
 )
 from rail.grid.store import ResultStore
 from rail.io import atomic_path
-from rail.methods.online import frozen_baseline, is_frozen, start_method
+from rail.methods.online import DEFAULT_START, frozen_baseline, is_frozen, start_method
 from rail.paper import COVERAGE, OFFLINE, OURS_TO_PAPER, REGULARISER, SIGMAS, STABILITY
 from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
@@ -585,8 +585,8 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
                 utm.append(_utm_row(env_id, sigma, runs, score, seconds))
     if not rows:
         return "No online cell computed yet.\n"
-    _online_figure(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
-    return _online_text(grid, rows, pairwise, verdicts, stability, utm, figure)
+    figures = online_figures(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
+    return _online_text(grid, rows, pairwise, verdicts, stability, utm, figures)
 
 
 @dataclass(frozen=True)
@@ -637,7 +637,7 @@ def _online_text(
     verdicts: list[str],
     stability: dict[str, dict[str, Scores]],
     utm: list[list[str]],
-    figure: Path,
+    figures: list[Path],
 ) -> str:
     cfg, n, envs = grid.paper.online, len(grid.paper.seeds), grid.paper.envs
     text = (
@@ -656,8 +656,9 @@ def _online_text(
         + "\n".join(verdicts)
         + "\n\nSeed-paired differences between every two methods (score points):\n\n"
         + "\n".join(pairwise)
-        + f"\n\n![online](paper/{figure.name})\n\n"
-        f"Learning stability, σ = {max(cfg.sigmas):g}: mean |score − EMA(score)| over a run's episodes (EMA α = "
+        + "\n\n"
+        + "".join(f"![online: {name}](paper/{name})\n\n" for name in (f.name for f in figures))
+        + f"Learning stability, σ = {max(cfg.sigmas):g}: mean |score − EMA(score)| over a run's episodes (EMA α = "
         f"{cfg.stability_ema:g}; lower = steadier) [95% CI]; paper: GAIL / RAIL in brackets.\n\n"
         + markdown_table(
             ["method", *envs],
@@ -720,6 +721,23 @@ def _utm_row(
         *("—" if c is None else c.text(2) for c in cells),
         _diff_text(diff),
     ]
+
+
+def online_figures(
+    curves: dict[tuple[str, float], dict[str, np.ndarray]], envs: list[str], sigmas: list[float], figure: Path
+) -> list[Path]:
+    """One figure per offline policy deployed, since methods are compared with those that deploy the same one:
+    `figure` for RAIL's, `STEM-START.png` beside it for another START's (each at its own scale)."""
+    by_start: dict[str, dict[tuple[str, float], dict[str, np.ndarray]]] = {}
+    for key, methods in curves.items():
+        for m, scores in methods.items():
+            by_start.setdefault(start_method(m), {}).setdefault(key, {})[m] = scores
+    paths = []
+    for start, group in sorted(by_start.items(), key=lambda item: item[0] != DEFAULT_START):
+        path = figure if start == DEFAULT_START else figure.with_name(f"{figure.stem}-{start}{figure.suffix}")
+        _online_figure(group, envs, sigmas, path)
+        paths.append(path)
+    return paths
 
 
 def _distinct_colours(n: int) -> list[Any]:
