@@ -760,9 +760,8 @@ def _online_figure(
         for m, scores in methods.items():  # (seeds, episodes)
             x = np.arange(1, scores.shape[1] + 1)
             ci = [stats.mean_ci(scores[:, t]) for t in range(scores.shape[1])]
-            style = (
-                "--" if is_frozen(m) else "-"
-            )  # a frozen method: the baseline its learners are read against
+            # dashed: a frozen method, the baseline its learners are read against
+            style = "--" if is_frozen(m) else "-"
             ax.plot(x, [c.mean for c in ci], style, color=colours[m], label=m)
             ax.fill_between(x, [c.low for c in ci], [c.high for c in ci], color=colours[m], alpha=0.15)
         seeds = sorted({scores.shape[0] for scores in methods.values()})
