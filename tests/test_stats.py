@@ -271,3 +271,26 @@ def testonline_figures_are_one_per_deployed_policy(tmp_path: Path) -> None:
     paths = online_figures(curves, ["Hopper-v5"], [0.1], tmp_path / "online-raw.png")
     assert [p.name for p in paths] == ["online-raw.png", "online-raw-ccil-kalman.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_the_aggregates_cover_every_env_and_then_every_method() -> None:
+    from rail.grid.report import aggregate_section
+
+    seeds = {0: 1.0, 1: 2.0, 2: 3.0}
+    by_env = {
+        "Hopper-v5": {"bc": {0.1: seeds}, "rail": {0.1: seeds}, "new": {0.1: seeds}},
+        "Ant-v5": {"bc": {0.1: seeds}, "rail": {0.1: {s: v + 1 for s, v in seeds.items()}}, "new": {}},
+    }
+    metrics: dict = {}
+    text = aggregate_section(["bc", "rail", "new"], "bc", by_env, metrics)
+    first, second = text.split("\nAcross ")[1:]
+    assert first.startswith("2 env(s) (Hopper-v5, Ant-v5; without new, not on every env)")
+    assert "| σ | bc | rail |\n" in first
+    assert second.startswith("1 env(s) (Hopper-v5), IQM") and "| σ | bc | rail | new |\n" in second
+    # over all pairs of seeds: Hopper's equal samples give 0.5; on Ant {2, 3, 4} vs {1, 2, 3}: 6 of 9 pairs
+    # above and 2 ties, 7/9
+    both = metrics["aggregate"]["Hopper-v5, Ant-v5"]["rail"]["sigma=0.1"]
+    assert both["probability_of_improvement_over_bc"]["mean"] == pytest.approx((0.5 + 7 / 9) / 2)
+    assert set(metrics["aggregate"]) == {"Hopper-v5, Ant-v5", "Hopper-v5"}
+    every = {"Hopper-v5": by_env["Hopper-v5"]}
+    assert aggregate_section(["bc", "rail", "new"], "bc", every, {}).count("\nAcross ") == 1

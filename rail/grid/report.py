@@ -263,7 +263,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         "no * = not distinguishable from noise at these seeds:\n\n"
         + markdown_table(["env", "σ", *(m for m in methods if m != ref)], delta_rows)
     )
-    return text + aggregate_section(grid, by_env, space, metrics)
+    return text + aggregate_section(methods, ref, by_env, metrics)
 
 
 def _paper_numbers(env_id: str, sigma: float) -> dict[str, float]:
@@ -319,14 +319,35 @@ def far_causes(grid: Grid, far: list[FarCell]) -> list[str]:
 
 
 def aggregate_section(
-    grid: Grid, by_env: dict[str, dict[str, dict[float, Scores]]], space: str, metrics: dict[str, Any]
+    methods: list[str], ref: str, by_env: dict[str, dict[str, dict[float, Scores]]], metrics: dict[str, Any]
 ) -> str:
-    """Across envs: IQM per method and the probability of improvement over the reference, per σ."""
-    methods, ref = grid.paper.methods, grid.paper.reference
-    envs = [e for e in by_env if all(by_env[e][m] for m in methods)]
-    if len(envs) < 1:
-        return ""
+    """Across envs: IQM per method and the probability of improvement over the reference, per σ. First over
+    every env, for the methods with results on all of them; then, where that leaves methods out, over the
+    envs on which every method has results (an IQM is only comparable over the same envs)."""
+    everywhere = [m for m in methods if all(by_env[e][m] for e in by_env)]
+    complete = [e for e in by_env if all(by_env[e][m] for m in methods)]
+    views = [(list(by_env), everywhere)]
+    if everywhere != methods:
+        views.append((complete, methods))
+    text = ""
+    for envs, shown in views:
+        if envs and ref in shown and len(shown) > 1:
+            left_out = [m for m in methods if m not in shown]
+            text += _aggregate(by_env, envs, shown, ref, left_out, metrics.setdefault("aggregate", {}))
+    return text
+
+
+def _aggregate(
+    by_env: dict[str, dict[str, dict[float, Scores]]],
+    envs: list[str],
+    methods: list[str],
+    ref: str,
+    left_out: list[str],
+    metrics: dict[str, Any],
+) -> str:
+    """The IQM and probability-of-improvement tables of `methods` over `envs`, on their shared seeds."""
     iqm_rows, poi_rows = [], []
+    view = metrics.setdefault(", ".join(envs), {})
     for sigma in sorted({s for e in envs for s in by_env[e][ref]}):
         seeds = sorted(set.intersection(*(set(by_env[e][m].get(sigma, {})) for e in envs for m in methods)))
         if len(seeds) < 2:
@@ -337,7 +358,7 @@ def aggregate_section(
         for m in methods:
             iqm = stats.iqm_ci(matrix[m])
             iqm_rows[-1].append(iqm.text())
-            entry = metrics.setdefault("aggregate", {}).setdefault(m, {}).setdefault(f"sigma={sigma}", {})
+            entry = view.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
             entry["iqm"] = _interval_json(iqm)
             if m != ref:
                 poi = stats.probability_of_improvement_ci(matrix[m], matrix[ref])
@@ -345,12 +366,13 @@ def aggregate_section(
                 entry[f"probability_of_improvement_over_{ref}"] = _interval_json(poi)
     if not iqm_rows:
         return ""
+    without = f"; without {', '.join(left_out)}, not on every env" if left_out else ""
     return (
-        f"\nAcross {len(envs)} env(s) ({', '.join(envs)}), IQM of the seed scores [95% stratified-bootstrap CI]:"
-        "\n\n"
+        f"\nAcross {len(envs)} env(s) ({', '.join(envs)}{without}), IQM of the seed scores [95% "
+        "stratified-bootstrap CI]:\n\n"
         + markdown_table(["σ", *methods], iqm_rows)
         + f"\nProbability that a seed of the method scores above a seed of {ref} on the same env, averaged over "
-        "envs [95% CI]; 0.5 = no difference:\n\n"
+        "these envs [95% CI]; 0.5 = no difference:\n\n"
         + markdown_table(["σ", *(m for m in methods if m != ref)], poi_rows)
     )
 
