@@ -509,13 +509,17 @@ def discriminator_figure(grid: Grid, curves: dict[tuple[str, int, str], dict[str
             ax = axes[r][c]
             panel = [(m, curves[key]) for m in sizes.methods if (key := (env_id, episodes, m)) in curves]
             rows = next(
-                (f" ({x['expert_train_rows']:,} in training)" for _, x in panel if "expert_train_rows" in x),
+                (
+                    f"\n{x['expert_train_rows']:,} expert rows in training"
+                    for _, x in panel
+                    if "expert_train_rows" in x
+                ),
                 "",
             )
             for method, result in panel:
                 log = result["log"]
                 ax.plot([x["step"] for x in log], [x["disc_loss_held_out"] for x in log], label=method)
-            ax.set(title=f"{env_id}, D_E = {episodes} episodes{rows}", xlabel="discriminator step")
+            ax.set(title=f"{env_id}: D_E = {episodes} episodes{rows}", xlabel="discriminator step")
             ax.set_ylabel("held-out L_disc")
             if not ax.lines:
                 _not_computed(ax)
