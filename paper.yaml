@@ -5,6 +5,8 @@
 envs: [Hopper-v5, HalfCheetah-v5, Walker2d-v5, Ant-v5]
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the paper's 10 runs per cell
 seeds_per_cell: 5                        # seeds stacked in one model and one task
+seeds_per_cell_of:                       # env -> method -> seeds per cell where a 5-seed task outlasts a sitting
+  Ant-v5: {stable-bc: 1}                 # ≈ 2.7 h per 5-seed block on one AMD EPYC core; one seed ≈ 40 min
 methods: [bc-expert, bc-all, iswbc, iswbc-sample, rail, rail-filter, ccil, dwbc, stable-bc, bc-kalman, ccil-kalman, ccil-kalman-ensemble, ccil-kalman-replay, ccil-kalman-sim]   # modules of rail/methods/offline (NAME-WEIGHTING rows too)
 # iswbc-sample: ISWBC's discriminator with minibatches drawn ∝ w, to tell its weighting apart from its weights
 # bc-kalman, ccil-kalman (options beyond the paper, issue 15): bc-expert's / CCIL's policy acting on a Kalman

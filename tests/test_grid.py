@@ -79,6 +79,23 @@ def test_cells_are_keyed_by_their_resolved_configuration() -> None:
     assert len(with_full) == len(cells) - 2  # the full set is the main grid's data: the same cells
 
 
+def test_a_method_whose_cells_are_too_long_stacks_fewer_seeds_on_its_env_alone() -> None:
+    params, paper = tiny_params(), tiny_paper(Path("r"))
+    smaller = dataclasses.replace(paper, seeds_per_cell_of={"Hopper-v5": {"rail": 1}})
+    offline = [c for c in paper_cells(smaller, params) if c.kind == "offline" and not c.data.name]
+    assert sorted((c.method, c.seeds) for c in offline) == [
+        ("bc-expert", (0, 1)),
+        ("bc-expert", (2, 3)),
+        ("rail", (0,)),
+        ("rail", (1,)),
+        ("rail", (2,)),
+        ("rail", (3,)),
+    ]
+    # every other cell (coverage, discriminators, online) keeps its blocks
+    others = {c.key for c in paper_cells(paper, params) if c.kind != "offline" or c.data.name}
+    assert others == {c.key for c in paper_cells(smaller, params) if c.kind != "offline" or c.data.name}
+
+
 def test_paper_yaml_is_checked(tmp_path: Path) -> None:
     bad = tmp_path / "paper.yaml"
     bad.write_text("methods: [bc-expert, nope]\n")
@@ -86,6 +103,9 @@ def test_paper_yaml_is_checked(tmp_path: Path) -> None:
         load_paper(bad)
     bad.write_text("seeds_per_cell: 0\n")
     with pytest.raises(RailError, match="seeds_per_cell"):
+        load_paper(bad)
+    bad.write_text("seeds_per_cell_of: {Ant-v5: {stable-bc: 0}}\n")
+    with pytest.raises(RailError, match=r"field 'seeds_per_cell_of': Ant-v5 stable-bc: must be >= 1"):
         load_paper(bad)
     assert load_paper("paper.yaml").seeds == list(range(10))
 

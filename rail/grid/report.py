@@ -53,7 +53,7 @@ class Grid:
     def scores(self, data: DataSpec, method: str) -> dict[str, dict[float, Scores]]:
         """space -> σ -> seed -> score, over the blocks stored so far."""
         out: dict[str, dict[float, Scores]] = {}
-        for block in seed_blocks(self.paper.seeds, self.paper.seeds_per_cell):
+        for block in self.paper.blocks(data.env_id, method):
             result = self.store.load(offline_cell(self.params, data, method, block))
             if result is None:
                 continue

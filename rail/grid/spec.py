@@ -110,6 +110,9 @@ class PaperConfig:
     envs: list[str] = field(default_factory=lambda: list(ENV_IDS))
     seeds: list[int] = field(default_factory=lambda: list(range(10)))  # the paper's 10 runs per cell
     seeds_per_cell: int = 5  # seeds stacked in one model, one task
+    # env -> method -> seeds per cell of that method's offline cells there: fewer, for a task longer than a
+    # sitting (a 5-seed block of Ant's stable-bc takes ≈ 2.7 h on one AMD EPYC core)
+    seeds_per_cell_of: dict[str, dict[str, int]] = field(default_factory=dict)
     methods: list[str] = field(
         default_factory=lambda: ["bc-expert", "bc-all", "iswbc", "rail", "rail-filter"]
     )
@@ -130,9 +133,19 @@ class PaperConfig:
             _check(env_id in ENV_IDS, "envs", f"unknown env {env_id!r}; expected one of {list(ENV_IDS)}")
         _check(len(set(self.seeds)) == len(self.seeds) > 0, "seeds", "must list distinct seeds")
         _check(self.seeds_per_cell >= 1, "seeds_per_cell", "must be >= 1")
+        for env_id, sizes in self.seeds_per_cell_of.items():
+            _check(env_id in ENV_IDS, "seeds_per_cell_of", f"unknown env {env_id!r}")
+            for m, size in sizes.items():
+                _check(split_method(m)[0] in method_names(), "seeds_per_cell_of", f"unknown method {m!r}")
+                _check(size >= 1, "seeds_per_cell_of", f"{env_id} {m}: must be >= 1")
         for m in [*self.methods, self.coverage.method, *self.discriminator_sizes.methods]:
             _check(split_method(m)[0] in method_names(), "methods", f"unknown method {m!r}")
         _check(self.reference in self.methods, "reference", "must be one of methods")
+
+    def blocks(self, env_id: str, method: str) -> list[tuple[int, ...]]:
+        """The seed blocks of `method`'s offline cells on `env_id`."""
+        size = self.seeds_per_cell_of.get(env_id, {}).get(method, self.seeds_per_cell)
+        return seed_blocks(self.seeds, size)
 
 
 def load_paper(path: str | Path = "paper.yaml") -> PaperConfig:
@@ -308,7 +321,7 @@ def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
     discriminators = sorted({d for m in paper.methods if (d := needs_discriminator(m)) is not None})
     for env_id in paper.envs:
         main = data_spec(params, env_id)
-        cells += [offline_cell(params, main, m, b) for m in paper.methods for b in blocks]
+        cells += [offline_cell(params, main, m, b) for m in paper.methods for b in paper.blocks(env_id, m)]
         cells += [discriminator_cell(params, main, m, b) for m in discriminators for b in blocks]
         cells += [c for c in [demonstrator_cell(params, main)] if c is not None]
     for env_id in paper.envs:
