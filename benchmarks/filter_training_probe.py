@@ -135,9 +135,11 @@ def noisy_windows(
 
 
 @torch.no_grad()
-def heldout_error(filt: TorchFilter, train: TrainingSet, args: argparse.Namespace, expert: bool) -> str:
-    """The filter's z-scored squared error after the burn-in on held-out windows (of D_E, or of all D_O),
-    at `raw`-or-`std` noise of σ = 0.1 and 0.2, the same windows and draws for every filter."""
+def heldout_error(
+    filt: TorchFilter, train: TrainingSet, args: argparse.Namespace, expert: bool, policy: torch.nn.Module
+) -> str:
+    """Both losses of `estimate_loss` after the burn-in on held-out windows (of D_E, or of all D_O), at
+    `raw`-or-`std` noise of σ = 0.1 and 0.2, the same windows and draws for every filter."""
     data, n = train.data, filt.log_q.shape[0]
     rows = ~train.train & (data.is_expert if expert else True)
     starts = torch.as_tensor(window_starts(train, args.window, rows))
@@ -148,13 +150,33 @@ def heldout_error(filt: TorchFilter, train: TrainingSet, args: argparse.Namespac
         gen = torch.Generator().manual_seed(args.seed + 1)
         pick = starts[torch.randint(0, len(starts), (1, 64), generator=gen)].expand(n, -1)
         idx, clean, noisy, r = noisy_windows(obs, pick, args.window, std, -sigma, gen)
-        error = ((filt(noisy, act[idx], r) - clean) / std)[:, :, args.burn_in :] ** 2
-        out.append(f"σ={sigma}: {error.mean().item():.4f}")
+        estimate, clean = filt(noisy, act[idx], r)[:, :, args.burn_in :], clean[:, :, args.burn_in :]
+        state, action = (estimate_loss(estimate, clean, std, p).mean().item() for p in (None, policy))
+        out.append(f"σ={sigma}: state {state:.4f}, action {action:.4f}")
     return ("D_E " if expert else "D_O ") + ", ".join(out)
 
 
+def estimate_loss(
+    estimate: torch.Tensor, clean: torch.Tensor, std: torch.Tensor, policy: torch.nn.Module | None
+) -> torch.Tensor:
+    """Per seed (N,): the z-scored squared error of the estimates (`policy` None), or the squared error of the
+    policy's mean action on the estimates against its action on the clean rows: the error that moves the
+    policy, weighted by how much its action depends on each dim where it acts."""
+    if policy is None:
+        return (((estimate - clean) / std) ** 2).mean((1, 2, 3))
+    n, b, t, d = estimate.shape
+    on_estimate = policy(estimate.reshape(n, b * t, d).float())[0]
+    with torch.no_grad():
+        on_clean = policy(clean.reshape(n, b * t, d).float())[0]
+    return ((on_estimate - on_clean) ** 2).mean((1, 2))
+
+
 def train_filter(
-    filt: TorchFilter, train: TrainingSet, args: argparse.Namespace, seeds: list[int]
+    filt: TorchFilter,
+    train: TrainingSet,
+    args: argparse.Namespace,
+    seeds: list[int],
+    policy: torch.nn.Module | None,
 ) -> list[float]:
     data, n = train.data, len(seeds)
     starts = torch.as_tensor(window_starts(train, args.window, train.train))
@@ -174,16 +196,16 @@ def train_filter(
             from_expert, expert[torch.randint(0, len(expert), (n, args.batch), generator=gen)], starts[pick]
         )
         idx, clean, noisy, r = noisy_windows(obs, chosen, args.window, std, args.sigma_max, gen)
-        estimate = filt(noisy, act[idx], r)
-        error = ((estimate - clean) / std)[:, :, args.burn_in :] ** 2
-        loss = error.mean((1, 2, 3))  # per seed: each seed's model learns from its loss alone
+        estimate = filt(noisy, act[idx], r)[:, :, args.burn_in :]
+        # per seed: each seed's model learns from its loss alone
+        loss = estimate_loss(estimate, clean[:, :, args.burn_in :], std, policy)
         optimiser.zero_grad(set_to_none=True)
         loss.sum().backward()
         torch.nn.utils.clip_grad_norm_(filt.model.parameters(), 10.0)
         optimiser.step()
         losses.append(float(loss.detach().mean()))
         if step % 50 == 0 or step == 1:
-            print(f"  step {step}: filtered z-error {np.mean(losses[-50:]):.4f}", flush=True)
+            print(f"  step {step}: {args.loss} loss {np.mean(losses[-50:]):.4f}", flush=True)
     return losses
 
 
@@ -211,6 +233,12 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-4)
     parser.add_argument("--q-lr", type=float, default=1e-2)
     parser.add_argument("--expert-share", type=float, default=0.0, help="share of windows drawn from D_E")
+    parser.add_argument(
+        "--loss",
+        choices=["state", "action"],
+        default="state",
+        help="state: the estimates' z-scored error; action: bc-expert's action error on them",
+    )
     parser.add_argument("--freeze-model", action="store_true", help="train the process noise alone")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0.1, 0.2])
@@ -231,20 +259,20 @@ def main() -> None:
         ).policy
         model = fit_dynamics(train, options.dynamics, seeds=seeds, desc="filter", anneal=True)
         torch.save((policy, model), cached)
-    policy.eval()
+    policy.eval().requires_grad_(False)
     grid_spec = fit_kalman(train.data, train.train, model, min_rate=options.min_rate, q_scale=16.0)
     print(f"grid filter: {scores(policy, args.env, grid_spec, train.density.obs_std, args)}", flush=True)
     tuned = DynamicsModel(**model.kwargs, **{k: v.numpy() for k, v in model.named_buffers() if k != "mask"})
     tuned.load_state_dict(model.state_dict())
     filt = TorchFilter(grid_spec.structure, tuned, options.process_noise_scale)
     for expert in (True, False):
-        print(f"  grid filter, held-out {heldout_error(filt, train, args, expert)}", flush=True)
+        print(f"  grid filter, held-out {heldout_error(filt, train, args, expert, policy)}", flush=True)
     t0 = time.monotonic()
-    train_filter(filt, train, args, seeds)
+    train_filter(filt, train, args, seeds, policy if args.loss == "action" else None)
     print(f"trained through the filter: {args.steps} steps in {time.monotonic() - t0:.0f} s", flush=True)
     q = (filt.log_q.detach().exp()[:, 0] / options.process_noise_scale).numpy()
     for expert in (True, False):
-        print(f"  trained filter, held-out {heldout_error(filt, train, args, expert)}", flush=True)
+        print(f"  trained filter, held-out {heldout_error(filt, train, args, expert, policy)}", flush=True)
     print(f"  learned q / measured: {np.round(q / grid_spec.structure.q_learned, 2).tolist()}", flush=True)
     structure = dataclasses.replace(grid_spec.structure, q_learned=q)
     spec = dataclasses.replace(grid_spec, structure=structure, dynamics=tuned)
