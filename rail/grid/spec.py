@@ -317,7 +317,7 @@ def paper_cells(paper: PaperConfig, params: Params) -> list[Cell]:
     from rail.methods.offline import needs_discriminator
 
     cells: list[Cell] = []
-    blocks = seed_blocks(paper.seeds, paper.seeds_per_cell)
+    blocks = seed_blocks(paper.seeds, paper.seeds_per_cell)  # every cell's but the offline table's
     discriminators = sorted({d for m in paper.methods if (d := needs_discriminator(m)) is not None})
     for env_id in paper.envs:
         main = data_spec(params, env_id)
