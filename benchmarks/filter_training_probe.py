@@ -209,12 +209,17 @@ def train_filter(
     return losses
 
 
-def scores(policy: torch.nn.Module, env_id: str, spec: KalmanSpec, obs_std: np.ndarray, args) -> str:
+def scores(
+    policy: torch.nn.Module, env_id: str, spec: KalmanSpec, obs_std: np.ndarray, args, told: bool = False
+) -> str:
+    """bc-expert's scores on the filter `spec` at each of `args.sigmas`, `raw` noise; `told`: the filter is
+    given the noise variance σ² of every dim instead of estimating it (a control, not the protocol)."""
     out = []
     for sigma in args.sigmas:
+        told_noise = np.full(len(obs_std), sigma**2) if told else None
         returns = evaluate_policy(
             policy, env_id, sigma=sigma, space="raw", obs_std=obs_std, episodes=args.episodes,
-            seed=TUNING_SEED, estimator=spec,
+            seed=TUNING_SEED, estimator=dataclasses.replace(spec, told_noise=told_noise),
         )  # fmt: skip
         per_seed = d4rl_score(env_id, returns).mean(1)
         out.append(f"σ={sigma}: {per_seed.mean():.1f} {np.round(per_seed, 1).tolist()}")
@@ -243,6 +248,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0.1, 0.2])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--told-sigma", action="store_true", help="also score each filter told the test noise (a control)"
+    )
     parser.add_argument("--cache", type=Path, default=Path("/tmp/filter_probe"))
     args = parser.parse_args()
     torch.set_num_threads(1)  # a probe beside other jobs: more threads only contend
@@ -261,7 +269,10 @@ def main() -> None:
         torch.save((policy, model), cached)
     policy.eval().requires_grad_(False)
     grid_spec = fit_kalman(train.data, train.train, model, min_rate=options.min_rate, q_scale=16.0)
-    print(f"grid filter: {scores(policy, args.env, grid_spec, train.density.obs_std, args)}", flush=True)
+    obs_std = train.density.obs_std
+    print(f"grid filter: {scores(policy, args.env, grid_spec, obs_std, args)}", flush=True)
+    if args.told_sigma:
+        print(f"grid filter, told σ: {scores(policy, args.env, grid_spec, obs_std, args, True)}", flush=True)
     tuned = DynamicsModel(**model.kwargs, **{k: v.numpy() for k, v in model.named_buffers() if k != "mask"})
     tuned.load_state_dict(model.state_dict())
     filt = TorchFilter(grid_spec.structure, tuned, options.process_noise_scale)
@@ -276,7 +287,9 @@ def main() -> None:
     print(f"  learned q / measured: {np.round(q / grid_spec.structure.q_learned, 2).tolist()}", flush=True)
     structure = dataclasses.replace(grid_spec.structure, q_learned=q)
     spec = dataclasses.replace(grid_spec, structure=structure, dynamics=tuned)
-    print(f"trained filter: {scores(policy, args.env, spec, train.density.obs_std, args)}", flush=True)
+    print(f"trained filter: {scores(policy, args.env, spec, obs_std, args)}", flush=True)
+    if args.told_sigma:
+        print(f"trained filter, told σ: {scores(policy, args.env, spec, obs_std, args, True)}", flush=True)
 
 
 if __name__ == "__main__":

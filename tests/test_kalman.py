@@ -60,20 +60,28 @@ def spring_structure(n_models: int = 1, measured: float = 1.0) -> Structure:
 
 
 @pytest.mark.parametrize(
-    ("sigma", "q_scale"),
-    [((SIGMA, SIGMA), 1.0), ((0.05, 0.2), 1.0), ((SIGMA, SIGMA), 4.0)],
-    ids=["isotropic", "per-dim", "process-noise-scaled"],
+    ("sigma", "q_scale", "told"),
+    [
+        ((SIGMA, SIGMA), 1.0, False),
+        ((0.05, 0.2), 1.0, False),
+        ((SIGMA, SIGMA), 4.0, False),
+        ((0.05, 0.2), 1.0, True),
+    ],
+    ids=["isotropic", "per-dim", "process-noise-scaled", "told-the-noise"],
 )
 def test_on_a_linear_system_the_filter_reaches_the_riccati_solution_and_its_errors_match_it(
-    sigma: tuple[float, float], q_scale: float
+    sigma: tuple[float, float], q_scale: float, told: bool
 ) -> None:
     """The model is the system's own, so the EKF is the Kalman filter: its covariance converges to the
-    discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found. With
-    the process noise measured 1/q_scale of the truth, q_scale restores it."""
+    discrete algebraic Riccati equation's, the errors it makes have that covariance, and σ is found (or,
+    told, kept). With the process noise measured 1/q_scale of the truth, q_scale restores it."""
     rng = np.random.default_rng(0)
     runs, steps = 200, 1500
     x = rng.normal(0, 1e-2, (1, runs, 2))
-    kf = KalmanEstimator(spring_structure(measured=1 / q_scale), spring, q_scale=q_scale)
+    told_noise = np.square(sigma) if told else None
+    kf = KalmanEstimator(
+        spring_structure(measured=1 / q_scale), spring, q_scale=q_scale, told_noise=told_noise
+    )
     est = kf.reset(x + rng.normal(0, 1, x.shape) * np.array(sigma))
     errors = []
     for t in range(steps):
@@ -197,10 +205,12 @@ def test_the_numpy_process_and_its_jacobian_equal_the_torch_models() -> None:
         np.testing.assert_allclose(row_jac, jac[1, e], rtol=1e-5, atol=1e-6)
 
 
-def test_one_episodes_compiled_step_equals_the_batched_filter() -> None:
+# told: dim 3's variance is wide, so that the clip's margin (3 √r below v_clip) is reached, as when estimated
+@pytest.mark.parametrize("told_noise", [None, np.array([0.25, 0.25, 0.25, 100.0])], ids=["estimated", "told"])
+def test_one_episodes_compiled_step_equals_the_batched_filter(told_noise: np.ndarray | None) -> None:
     """The online loop's (1, 1) step runs compiled kernels (the process model in float32); a batch of two rows
     runs numpy. Row 0 of the batch and the single row agree to float32 rounding, through velocity clips and
-    an ended episode."""
+    an ended episode; a told noise variance stays as told in both."""
     model = tiny_dynamics([0])
     structure = dataclasses.replace(
         spring_structure(),
@@ -215,8 +225,12 @@ def test_one_episodes_compiled_step_equals_the_batched_filter() -> None:
         prior_var=np.full(4, 1e-2),
     )
     rng = np.random.default_rng(0)
-    one = KalmanEstimator(structure, LearnedProcess(model, structure.learned), q_scale=2.0)
-    two = KalmanEstimator(structure, LearnedProcess(model, structure.learned), q_scale=2.0)
+    one, two = (
+        KalmanEstimator(
+            structure, LearnedProcess(model, structure.learned), q_scale=2.0, told_noise=told_noise
+        )
+        for _ in range(2)
+    )
     obs = rng.normal(size=(1, 2, 4))
     np.testing.assert_array_equal(one.reset(obs[:, :1]), two.reset(obs)[:, :1])
     clipped = 0
@@ -229,6 +243,9 @@ def test_one_episodes_compiled_step_equals_the_batched_filter() -> None:
         np.testing.assert_allclose(one.noise[0, 0], two.noise[0, 0], rtol=1e-5, atol=1e-8)
         clipped += one.q[0, 0, 2] == 2 * 2e-3
     assert 0 < clipped < 60  # the clip's branch was taken, and not always
+    if told_noise is not None:
+        np.testing.assert_array_equal(one.noise[0, 0], told_noise)
+        np.testing.assert_array_equal(two.noise, np.broadcast_to(told_noise, two.noise.shape))
 
 
 def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:

@@ -5,8 +5,9 @@ The state is the observation vector x. Each step, with the action a the policy t
 - the learned dims (velocities, and any position without a velocity) move by the model: x'_m = x_m + Δ̂(x, a);
 - each kinematic position q with velocity v moves by the trapezoid rule: q' = q + dt (v + v') / 2, which
   MuJoCo's integrator obeys to ≈ 1e-4 per step on Hopper (unless the observed velocity is clipped);
-- the observation is x' + N(0, diag(r)). r is never given: each r_i is estimated from its dim's
-  innovations (Mehra's adaptive filtering), so neither σ nor the noise's shape (`raw` or `std`) is assumed.
+- the observation is x' + N(0, diag(r)). r is not given: each r_i is estimated from its dim's innovations
+  (Mehra's adaptive filtering), so neither σ nor the noise's shape (`raw` or `std`) is assumed. (A probe may
+  tell the filter r, `told_noise`, to measure what estimating it costs; no method does.)
 The process noise of each dim is the model's own error on clean held-out transitions, so the filter trusts
 the model exactly as much as it has earned. Batched over (N seeds, B episodes); numpy, float64.
 """
@@ -65,12 +66,20 @@ class Structure:
 class KalmanEstimator:
     """reset(first noisy observations) -> estimates; step(actions taken, next noisy observations) -> estimates.
     `min_rate`: the slowest rate at which the noise estimate keeps following the innovations; `q_scale`: the
-    factor on every measured process-noise variance."""
+    factor on every measured process-noise variance; `told_noise`: the noise variance per dim, which the
+    filter then uses instead of estimating it (a probe's control: the protocol's filter is told nothing)."""
 
     def __init__(
-        self, structure: Structure, process: Process, *, min_rate: float = 0.01, q_scale: float = 1.0
+        self,
+        structure: Structure,
+        process: Process,
+        *,
+        min_rate: float = 0.01,
+        q_scale: float = 1.0,
+        told_noise: np.ndarray | None = None,
     ) -> None:
         self.s, self.process, self.min_rate, self.q_scale = structure, process, min_rate, q_scale
+        self.told_noise = told_noise
         d = len(structure.prior_mean)
         self.eye = np.eye(d)
         # ∂q'/∂x of q' = q + dt (v + v') / 2 with v' = v + Δ̂_v(x): e_q + dt e_v, plus dt/2 ∂Δ̂_v/∂x each step
@@ -84,8 +93,11 @@ class KalmanEstimator:
         variance of every dim starts from how far the observation lies from that distribution, pooled over
         dims (the distribution's own spread is small next to the noise)."""
         s = self.s
-        pooled = np.maximum(((obs - s.prior_mean) ** 2 - s.prior_var).mean(-1), 1e-12)
-        self.noise = np.repeat(pooled[..., None], obs.shape[-1], -1)
+        if self.told_noise is not None:
+            self.noise = np.broadcast_to(self.told_noise, obs.shape).astype(np.float64)
+        else:
+            pooled = np.maximum(((obs - s.prior_mean) ** 2 - s.prior_var).mean(-1), 1e-12)
+            self.noise = np.repeat(pooled[..., None], obs.shape[-1], -1)
         self.t = 1
         gain = s.prior_var / (s.prior_var + self.noise)
         self.x = s.prior_mean + gain * (obs - s.prior_mean)
@@ -136,11 +148,10 @@ class KalmanEstimator:
         if alive:
             x = self.x[0, 0]
             delta, jac = self.process.row(x, action)
-            rate = max(1.0 / self.t, self.min_rate)
             x_new, P_new = ekf_row_step(
-                x, self.P[0, 0], self.noise[0, 0], self.q[0, 0], rate, delta, jac, obs.astype(np.float64),
-                s.learned, s.pos, s.vel, self.vel_in_learned, self.kin_rows, s.dt, s.q_kin, s.q_kin_clipped,
-                s.v_clip, self.q_scale,
+                x, self.P[0, 0], self.noise[0, 0], self.q[0, 0], self._rate(), delta, jac,
+                obs.astype(np.float64), s.learned, s.pos, s.vel, self.vel_in_learned, self.kin_rows, s.dt,
+                s.q_kin, s.q_kin_clipped, s.v_clip, self.q_scale,
             )  # fmt: skip
             self.x, self.P = x_new[None, None], P_new[None, None]
         return self.x.copy()
@@ -150,9 +161,13 @@ class KalmanEstimator:
         steps (not at a velocity clip, episode not ended), the mean of all steps so far until it moves at
         `min_rate`. No shape of the noise is assumed: `raw` (isotropic) and `std` (∝ D_O's spread) alike."""
         self.t += 1
-        rate = max(1.0 / self.t, self.min_rate)
+        rate = self._rate()
         sample = np.maximum(innovation**2 - predicted_var, 0.0)
         self.noise = np.where(usable, (1 - rate) * self.noise + rate * sample, self.noise)
+
+    def _rate(self) -> float:
+        """How far this step's innovations move the noise estimate: not at all where the filter is told it."""
+        return 0.0 if self.told_noise is not None else max(1.0 / self.t, self.min_rate)
 
 
 def observed_positions(env: Any) -> int:
@@ -383,6 +398,7 @@ class KalmanSpec:
     min_rate: float = 0.01
     q_scale: float = 1.0
     simulator: str = ""  # the env whose MuJoCo model is the process model, where `dynamics` is None
+    told_noise: np.ndarray | None = None  # probes only: r per dim, given instead of estimated
 
     def start(self) -> KalmanEstimator:
         learned = self.structure.learned
@@ -391,7 +407,9 @@ class KalmanSpec:
             if self.dynamics is not None
             else SimulatorProcess(self.simulator, learned, len(self.structure.q_learned))
         )
-        return KalmanEstimator(self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale)
+        return KalmanEstimator(
+            self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale, told_noise=self.told_noise
+        )
 
 
 def select_estimator(spec: KalmanSpec, k: int) -> KalmanSpec:
