@@ -18,7 +18,8 @@ from rail.models.numpy_nets import NumpyPolicy
 
 
 class Estimator(Protocol):
-    """What a policy acts on instead of the noisy observation, batched over (seeds, episodes)."""
+    """What a policy acts on instead of the noisy observation, batched over (seeds, episodes): a state
+    (N, B, d) per episode, or K equally weighted points (N, B, K, d) whose actions are averaged."""
 
     def reset(self, obs: np.ndarray) -> np.ndarray: ...
 
@@ -66,7 +67,7 @@ def evaluate_policy(
     with bar, torch.random.fork_rng(devices=[]):  # a demonstrator samples with torch: seeded, kept local
         torch.manual_seed(episode_seed(seed, "evaluate/actions", 0))
         while alive.any():
-            actions = np.clip(act(seen, t), low, high)
+            actions = np.clip(_act_on(act, seen, t), low, high)
             for k, e in zip(*np.nonzero(alive), strict=True):
                 obs[k, e], reward, terminated, truncated, _ = envs[k][e].step(actions[k, e])
                 returns[k, e] += reward
@@ -77,6 +78,14 @@ def evaluate_policy(
                 seen = filtering.step(actions, obs, alive)
             t += 1
     return returns
+
+
+def _act_on(act: Callable[[np.ndarray, int], np.ndarray], seen: np.ndarray, t: int) -> np.ndarray:
+    """Actions on states (N, B, d), or the mean action over each episode's points (N, B, K, d)."""
+    if seen.ndim == 3:
+        return act(seen, t)
+    n, b, k, d = seen.shape
+    return act(seen.reshape(n, b * k, d), t).reshape(n, b, k, -1).mean(2)
 
 
 def _actor(policy: GaussianPolicy | Policy) -> tuple[Callable[[np.ndarray, int], np.ndarray], int]:

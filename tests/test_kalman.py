@@ -249,11 +249,14 @@ def test_one_episodes_compiled_step_equals_the_batched_filter(told_noise: np.nda
 
 
 def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:
-    spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05, q_scale=3.0)
+    spec = KalmanSpec(
+        spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05, q_scale=3.0, posterior_spread=1.5
+    )
     path = tmp_path / "estimator.pt"
     save_kalman(path, spec)
     back = load_kalman(path, obs_dim=4, act_dim=2, seeds=[3, 4])
     assert back.min_rate == 0.05 and back.q_scale == 3.0 and back.structure.dt == DT
+    assert back.posterior_spread == 1.5
     np.testing.assert_array_equal(back.structure.q_learned, spec.structure.q_learned)
     assert np.isinf(back.structure.v_clip).all()
     with pytest.raises(RailError, match="seeds"):
@@ -278,6 +281,59 @@ def test_the_policy_acts_on_the_estimate() -> None:
     kw = dict(sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0)
     plain = evaluate_policy(policy, "Hopper-v5", **kw)
     np.testing.assert_array_equal(evaluate_policy(policy, "Hopper-v5", estimator=_Echo(), **kw), plain)
+
+
+@pytest.mark.parametrize("spread", [1.0, 2.0])
+def test_the_posterior_points_have_the_estimate_as_mean_and_the_widened_posterior_as_covariance(
+    spread: float,
+) -> None:
+    from rail.models.kalman import PosteriorPoints
+
+    points = PosteriorPoints(KalmanEstimator(spring_structure(), spring), spread)
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 1e-2, (1, 3, 2))
+    seen = points.reset(x + rng.normal(0, SIGMA, x.shape))
+    for _ in range(20):
+        x = x + rng.normal(0, 1e-2, x.shape)
+        seen = points.step(np.zeros((1, 3, 1)), x + rng.normal(0, SIGMA, x.shape))
+    filtering = points.filtering
+    assert seen.shape == (1, 3, 4, 2)  # 2d points per episode
+    np.testing.assert_allclose(seen.mean(2), filtering.x, atol=1e-12)
+    offsets = seen - filtering.x[..., None, :]
+    covariance = np.einsum("nbki,nbkj->nbij", offsets, offsets) / offsets.shape[2]
+    np.testing.assert_allclose(covariance, spread**2 * filtering.P, rtol=1e-9, atol=1e-15)
+
+
+def test_a_policy_on_points_acts_with_the_mean_of_its_actions_on_them() -> None:
+    from rail.evaluation import _act_on
+
+    points = np.random.default_rng(0).normal(size=(2, 3, 4, 5))  # (seeds, episodes, K, d)
+    act = lambda x, t: np.tanh(x[..., :2]) * (t + 1)  # noqa: E731
+    np.testing.assert_allclose(_act_on(act, points, 1), (np.tanh(points[..., :2]) * 2).mean(2))
+    np.testing.assert_array_equal(_act_on(act, points[:, :, 0], 1), act(points[:, :, 0], 1))
+
+
+def test_bc_kalman_posterior_is_bc_kalman_acting_on_its_posterior() -> None:
+    from rail.config import PolicyConfig
+    from rail.methods.offline import bc_kalman, bc_kalman_posterior, method_settings
+    from rail.models.kalman import PosteriorPoints
+    from tests.test_dynamics import synthetic, tiny_dynamics, training_set
+
+    data = synthetic(obs_dim=11, act_dim=3)
+    train = training_set(data, holdout=data.episode == 0)
+    cfg = PolicyConfig(steps=6, batch_size=16, log_every=3, hidden=[16])
+    kalman = {"dynamics": dataclasses.asdict(tiny_dynamics())}
+    options = method_settings("bc-kalman-posterior", {"bc-kalman-posterior": {"kalman": kalman}})
+    fitted = bc_kalman_posterior.fit(train, cfg, seeds=[0], weighting="sample", options=options, desc="p")
+    base = bc_kalman.fit(train, cfg, seeds=[0], weighting="sample", options=options.kalman, desc="b")
+    for name, value in base.policy.state_dict().items():
+        torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
+    assert fitted.estimator.posterior_spread == 1.5 and base.estimator.posterior_spread == 0
+    np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
+    assert isinstance(fitted.estimator.start(), PosteriorPoints)
+    kw = dict(sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0)
+    returns = evaluate_policy(fitted.policy, "Hopper-v5", estimator=fitted.estimator, **kw)
+    assert returns.shape == (1, 2) and np.isfinite(returns).all()
 
 
 def test_bc_kalman_is_bc_experts_policy_with_an_estimator_fitted_on_the_data() -> None:
@@ -559,6 +615,15 @@ def test_a_selected_estimator_gives_that_seeds_estimates() -> None:
             one.step(actions[t, 1:], obs[t + 1, 1:]), both.step(actions[t], obs[t + 1])[1:], rtol=1e-6
         )
     assert select_estimator(spec, 1).dynamics.kwargs["seeds"] == [4]
+
+
+def test_an_online_run_refuses_a_policy_that_acts_on_posterior_points() -> None:
+    from rail.stages.online import Run, build_run
+
+    spec = KalmanSpec(spring_structure(), tiny_dynamics([0]), posterior_spread=2.0)
+    run = Run("Hopper-v5", "ccil-kalman-online", 0.1, 0, 0.5, 2)
+    with pytest.raises(RailError, match="posterior points"):
+        build_run(None, run, None, None, None, None, None, None, estimator=spec)  # type: ignore[arg-type]
 
 
 def _transition(s: np.ndarray, a: np.ndarray, s_next: np.ndarray, end: bool) -> Any:

@@ -399,17 +399,42 @@ class KalmanSpec:
     q_scale: float = 1.0
     simulator: str = ""  # the env whose MuJoCo model is the process model, where `dynamics` is None
     told_noise: np.ndarray | None = None  # probes only: r per dim, given instead of estimated
+    posterior_spread: float = 0.0  # > 0: the policy acts on the posterior's points (PosteriorPoints)
 
-    def start(self) -> KalmanEstimator:
+    def start(self) -> KalmanEstimator | PosteriorPoints:
         learned = self.structure.learned
         process = (
             LearnedProcess(self.dynamics, learned)
             if self.dynamics is not None
             else SimulatorProcess(self.simulator, learned, len(self.structure.q_learned))
         )
-        return KalmanEstimator(
+        filtering = KalmanEstimator(
             self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale, told_noise=self.told_noise
         )
+        return PosteriorPoints(filtering, self.posterior_spread) if self.posterior_spread > 0 else filtering
+
+
+class PosteriorPoints:
+    """A filter whose policy acts on its posterior N(x̂, P) rather than on x̂: reset and step give the 2d
+    cubature points x̂ ± c √d s_j (s_j the columns of P's symmetric square root), (N, B, 2d, d), and the
+    evaluation averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in
+    expectation, from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's
+    own width, more widens it where the filter is overconfident."""
+
+    def __init__(self, filtering: KalmanEstimator, spread: float) -> None:
+        self.filtering, self.spread = filtering, spread
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return self._points(self.filtering.reset(obs))
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+        return self._points(self.filtering.step(action, obs, alive))
+
+    def _points(self, x: np.ndarray) -> np.ndarray:
+        w, v = np.linalg.eigh(self.filtering.P)
+        roots = v * np.sqrt(np.maximum(w, 0.0))[..., None, :]  # roots @ roots.T = P, columns s_j
+        offsets = np.swapaxes(roots, -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
+        return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
 
 
 def select_estimator(spec: KalmanSpec, k: int) -> KalmanSpec:
@@ -423,7 +448,12 @@ def save_kalman(path: Path, spec: KalmanSpec) -> None:
     fields = {
         f.name: np.asarray(getattr(spec.structure, f.name)).tolist() for f in dataclasses.fields(Structure)
     }
-    extra = {"structure": fields, "min_rate": spec.min_rate, "q_scale": spec.q_scale}
+    extra = {
+        "structure": fields,
+        "min_rate": spec.min_rate,
+        "q_scale": spec.q_scale,
+        "posterior_spread": spec.posterior_spread,
+    }
     if spec.dynamics is not None:
         save_model(path, spec.dynamics, extra)
     else:  # the simulator is rebuilt from its env
@@ -450,7 +480,12 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
             f"{path}: a simulator estimator for {len(structure.prior_mean)} observation dims and "
             f"{len(structure.q_learned)} seeds, the policy has {obs_dim} and {len(seeds)} (rerun `dvc repro`)"
         )
-    # a file from before the process-noise scale has none: 1
+    # a file from before the process-noise scale or the posterior's points has none: 1, 0
     return KalmanSpec(
-        structure, model, extra["min_rate"], extra.get("q_scale", 1.0), extra.get("simulator", "")
+        structure,
+        model,
+        extra["min_rate"],
+        extra.get("q_scale", 1.0),
+        extra.get("simulator", ""),
+        posterior_spread=extra.get("posterior_spread", 0.0),
     )

@@ -147,6 +147,11 @@ def build_run(
 ) -> RunSpec:
     """A run from one seed's offline policy and discriminator (single models) and its BC weights on D_O;
     `options`: the method's own settings (`online_methods`); `estimator`: what the policy acts on, if any."""
+    if estimator is not None and estimator.posterior_spread > 0:
+        raise RailError(
+            f"{run.method}: its policy acts on a filter's posterior points (posterior_spread > 0), and an "
+            "online run acts on one estimate per step: deploy a method that acts on the estimate"
+        )
     method = method_module(run.method)
     ctx = Context(
         cfg,
