@@ -27,9 +27,9 @@ class Settings:
     kalman: bc_kalman.Settings = field(default_factory=bc_kalman.Settings)  # the filter and its process model
     # [decision] c, the points' spread in units of the posterior's own: the filter is overconfident in
     # closed loop (its process noise is ×16 the clean error, and still too little), so the average is taken
-    # wider. Chosen on tuning episodes, not the protocol's: c = 1 / 1.5 / 2 / 3 scored 79.3 / 87.4 / 90.2 /
-    # 77.6 at raw σ = 0.1 and 60.0 / 65.3 / 65.7 / 40.1 at 0.2 (μ(x̂): 71.8 / 49.4); 1.5 for its margin
-    # from the fall at 3 (docs/kalman.md)
+    # wider. Chosen on tuning episodes, not the protocol's, with P's Cholesky columns: c = 1 / 1.5 / 2 / 3
+    # scored 79.3 / 87.4 / 90.2 / 77.6 at raw σ = 0.1 and 60.0 / 65.3 / 65.7 / 40.1 at 0.2 (μ(x̂): 71.8 /
+    # 49.4); 1.5 for its margin from the fall at 3. With the symmetric root used here: 91.6 / 68.8 (docs/kalman.md)
     posterior_spread: float = 1.5
 
     def __post_init__(self) -> None:
