@@ -1,11 +1,14 @@
 """The Kalman estimator's cost per step (issue 15), against the env's own step.
 
     .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000] [--process simulator]
+        [--posterior-spread 1.5]
 
 Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
 on them), or with ccil-kalman-sim's (the env's simulator, a forward-difference Jacobian), for one episode (the
 online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's), beside `env.step` of the same
-env. Prints µs per step and the ratio; one thread, as the grid's workers run.
+env. With --posterior-spread, also the filter and the policy's action together (params.yaml's policy,
+untrained), acting on x̂ and on the posterior's points (`*-posterior` methods: 2d policy evaluations and one
+d × d eigendecomposition more per step). Prints µs per step and the ratio; one thread, as the grid's workers run.
 """
 
 from __future__ import annotations
@@ -18,16 +21,21 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from rail.config import load_params
 from rail.envs import make_env
+from rail.evaluation import _act_on
 from rail.methods.offline.bc_kalman import Settings
 from rail.models.dynamics import DynamicsModel
 from rail.models.kalman import (
     KalmanEstimator,
     LearnedProcess,
+    PosteriorPoints,
     SimulatorProcess,
     Structure,
     kinematic_pairs,
 )
+from rail.models.nets import GaussianPolicy
+from rail.models.numpy_nets import NumpyPolicy
 
 
 def structure_for(env, n_models: int) -> Structure:
@@ -61,6 +69,7 @@ def main() -> None:
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--process", choices=["learned", "simulator"], default="learned")
+    parser.add_argument("--posterior-spread", type=float, default=0.0, help="also time acting on the points")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env = make_env(args.env)
@@ -95,6 +104,31 @@ def main() -> None:
             f"filter, {n} seed(s) × {b} episode(s): {us:.0f} µs per step, {us / (n * b):.0f} µs per episode-step "
             f"= {us / (n * b) / env_us:.2f}× env.step"
         )
+        if args.posterior_spread > 0:
+            act_on = policy_actor(n, d, act)
+            points = PosteriorPoints(kf, args.posterior_spread)
+            for name, filtering in (("x̂", kf), ("the posterior's points", points)):
+                step = functools.partial(acting_step, act_on, filtering, acts, obs)
+                us = per_step(step, max(args.steps // (n * b), 50))
+                print(
+                    f"  filter + policy on {name}: {us / (n * b):.0f} µs per episode-step "
+                    f"= {us / (n * b) / env_us:.2f}× env.step"
+                )
+
+
+def acting_step(act_on, filtering, actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    return act_on(filtering.step(actions, obs), 0)
+
+
+def policy_actor(n: int, d: int, act: int):
+    """act(seen, t) of params.yaml's policy (untrained, n seeds) as the evaluation runs it, points or not."""
+    cfg = load_params().policy
+    policy = GaussianPolicy(
+        n_models=n, obs_dim=d, act_dim=act, hidden=cfg.hidden, seeds=list(range(n)), obs_mean=np.zeros(d),
+        obs_std=np.ones(d), log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max,
+    )  # fmt: skip
+    mean_action = NumpyPolicy(policy)
+    return lambda seen, t: _act_on(lambda x, t: mean_action(x), seen, t)
 
 
 if __name__ == "__main__":
