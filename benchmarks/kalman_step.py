@@ -23,7 +23,7 @@ from threadpoolctl import threadpool_limits
 
 from rail.config import load_params
 from rail.envs import make_env
-from rail.evaluation import _act_on
+from rail.evaluation import actions_on
 from rail.methods.offline.bc_kalman import Settings
 from rail.models.dynamics import DynamicsModel
 from rail.models.kalman import (
@@ -128,7 +128,7 @@ def policy_actor(n: int, d: int, act: int):
         obs_std=np.ones(d), log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max,
     )  # fmt: skip
     mean_action = NumpyPolicy(policy)
-    return lambda seen, t: _act_on(lambda x, t: mean_action(x), seen, t)
+    return lambda seen, t: actions_on(lambda x, t: mean_action(x), seen, t)
 
 
 if __name__ == "__main__":

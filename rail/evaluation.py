@@ -67,7 +67,7 @@ def evaluate_policy(
     with bar, torch.random.fork_rng(devices=[]):  # a demonstrator samples with torch: seeded, kept local
         torch.manual_seed(episode_seed(seed, "evaluate/actions", 0))
         while alive.any():
-            actions = np.clip(_act_on(act, seen, t), low, high)
+            actions = np.clip(actions_on(act, seen, t), low, high)
             for k, e in zip(*np.nonzero(alive), strict=True):
                 obs[k, e], reward, terminated, truncated, _ = envs[k][e].step(actions[k, e])
                 returns[k, e] += reward
@@ -80,7 +80,7 @@ def evaluate_policy(
     return returns
 
 
-def _act_on(act: Callable[[np.ndarray, int], np.ndarray], seen: np.ndarray, t: int) -> np.ndarray:
+def actions_on(act: Callable[[np.ndarray, int], np.ndarray], seen: np.ndarray, t: int) -> np.ndarray:
     """Actions on states (N, B, d), or the mean action over each episode's points (N, B, K, d)."""
     if seen.ndim == 3:
         return act(seen, t)

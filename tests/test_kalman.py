@@ -305,12 +305,12 @@ def test_the_posterior_points_have_the_estimate_as_mean_and_the_widened_posterio
 
 
 def test_a_policy_on_points_acts_with_the_mean_of_its_actions_on_them() -> None:
-    from rail.evaluation import _act_on
+    from rail.evaluation import actions_on
 
     points = np.random.default_rng(0).normal(size=(2, 3, 4, 5))  # (seeds, episodes, K, d)
     act = lambda x, t: np.tanh(x[..., :2]) * (t + 1)  # noqa: E731
-    np.testing.assert_allclose(_act_on(act, points, 1), (np.tanh(points[..., :2]) * 2).mean(2))
-    np.testing.assert_array_equal(_act_on(act, points[:, :, 0], 1), act(points[:, :, 0], 1))
+    np.testing.assert_allclose(actions_on(act, points, 1), (np.tanh(points[..., :2]) * 2).mean(2))
+    np.testing.assert_array_equal(actions_on(act, points[:, :, 0], 1), act(points[:, :, 0], 1))
 
 
 def test_bc_kalman_posterior_is_bc_kalman_acting_on_its_posterior() -> None:
