@@ -1,14 +1,15 @@
 """The Kalman estimator's cost per step (issue 15), against the env's own step.
 
     .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000] [--process simulator]
-        [--posterior-spread 1.5]
+        [--posterior-spread 1.5] [--posterior-pairs 1]
 
 Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
 on them), or with ccil-kalman-sim's (the env's simulator, a forward-difference Jacobian), for one episode (the
 online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's), beside `env.step` of the same
 env. With --posterior-spread, also the filter and the policy's action together (params.yaml's policy,
-untrained), acting on x̂ and on the posterior's points (`*-posterior` methods: 2d policy evaluations and one
-d × d eigendecomposition more per step). Prints µs per step and the ratio; one thread, as the grid's workers run.
+untrained), acting on x̂, on the posterior's cubature points (`*-posterior` methods: 2d policy evaluations and
+one d × d eigendecomposition more per step) and on m drawn antithetic pairs (`ccil-kalman-posterior-pair`: 2m
+evaluations and the same eigendecomposition). Prints µs per step and the ratio; one thread, as the grid's workers run.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from rail.models.dynamics import DynamicsModel
 from rail.models.kalman import (
     KalmanEstimator,
     LearnedProcess,
+    PosteriorPairs,
     PosteriorPoints,
     SimulatorProcess,
     Structure,
@@ -70,6 +72,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--process", choices=["learned", "simulator"], default="learned")
     parser.add_argument("--posterior-spread", type=float, default=0.0, help="also time acting on the points")
+    parser.add_argument("--posterior-pairs", type=int, default=1, help="drawn pairs per step, with a spread")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env = make_env(args.env)
@@ -106,8 +109,15 @@ def main() -> None:
         )
         if args.posterior_spread > 0:
             act_on = policy_actor(n, d, act)
-            points = PosteriorPoints(kf, args.posterior_spread)
-            for name, filtering in (("x̂", kf), ("the posterior's points", points)):
+            rules = (
+                ("x̂", kf),
+                ("the posterior's cubature points", PosteriorPoints(kf, args.posterior_spread)),
+                (
+                    f"{args.posterior_pairs} drawn pair(s)",
+                    PosteriorPairs(kf, args.posterior_spread, args.posterior_pairs),
+                ),
+            )
+            for name, filtering in rules:
                 step = functools.partial(acting_step, act_on, filtering, acts, obs)
                 us = per_step(step, max(args.steps // (n * b), 50))
                 print(

@@ -250,13 +250,18 @@ def test_one_episodes_compiled_step_equals_the_batched_filter(told_noise: np.nda
 
 def test_an_estimator_file_round_trips_and_refuses_other_seeds(tmp_path: Path) -> None:
     spec = KalmanSpec(
-        spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05, q_scale=3.0, posterior_spread=1.5
+        spring_structure(2),
+        tiny_dynamics([3, 4]),
+        min_rate=0.05,
+        q_scale=3.0,
+        posterior_spread=1.5,
+        posterior_pairs=2,
     )
     path = tmp_path / "estimator.pt"
     save_kalman(path, spec)
     back = load_kalman(path, obs_dim=4, act_dim=2, seeds=[3, 4])
     assert back.min_rate == 0.05 and back.q_scale == 3.0 and back.structure.dt == DT
-    assert back.posterior_spread == 1.5
+    assert back.posterior_spread == 1.5 and back.posterior_pairs == 2
     np.testing.assert_array_equal(back.structure.q_learned, spec.structure.q_learned)
     assert np.isinf(back.structure.v_clip).all()
     with pytest.raises(RailError, match="seeds"):
@@ -302,6 +307,33 @@ def test_the_posterior_points_have_the_estimate_as_mean_and_the_widened_posterio
     offsets = seen - filtering.x[..., None, :]
     covariance = np.einsum("nbki,nbkj->nbij", offsets, offsets) / offsets.shape[2]
     np.testing.assert_allclose(covariance, spread**2 * filtering.P, rtol=1e-9, atol=1e-15)
+
+
+def test_the_posterior_pairs_are_seeded_antithetic_draws_from_the_widened_posterior() -> None:
+    from rail.models.kalman import PosteriorPairs, principal_roots
+
+    def follow(pairs: int) -> tuple[PosteriorPairs, np.ndarray]:
+        points = PosteriorPairs(KalmanEstimator(spring_structure(), spring), 1.5, pairs)
+        rng = np.random.default_rng(0)
+        x = rng.normal(0, 1e-2, (1, 3, 2))
+        seen = points.reset(x + rng.normal(0, SIGMA, x.shape))
+        for _ in range(20):
+            x = x + rng.normal(0, 1e-2, x.shape)
+            seen = points.step(np.zeros((1, 3, 1)), x + rng.normal(0, SIGMA, x.shape))
+        return points, seen
+
+    points, seen = follow(4000)
+    P = points.filtering.P
+    assert seen.shape == (1, 3, 8000, 2)  # 2m points per episode
+    np.testing.assert_allclose(seen.mean(2), points.filtering.x, atol=1e-12)  # each pair's mean is x̂
+    offsets = seen - points.filtering.x[..., None, :]
+    covariance = np.einsum("nbki,nbkj->nbij", offsets, offsets) / offsets.shape[2]
+    scale = 1.5**2 * P.diagonal(0, -2, -1).max()
+    np.testing.assert_allclose(covariance, 1.5**2 * P, atol=0.1 * scale)  # 8000 draws: a few % off
+    assert not np.allclose(covariance, 1.5**2 * P, atol=1e-6 * scale)  # drawn, not placed
+    np.testing.assert_array_equal(follow(4000)[1], seen)  # seeded: the same draws every time
+    roots = principal_roots(P)
+    np.testing.assert_allclose(roots @ np.swapaxes(roots, -1, -2), P, rtol=1e-9, atol=1e-15)
 
 
 def test_a_policy_on_points_acts_with_the_mean_of_its_actions_on_them() -> None:
@@ -405,6 +437,23 @@ def test_ccil_kalman_is_ccils_policy_with_the_same_estimator() -> None:
     assert fitted.extra["labels"] == plain.extra["labels"]  # CCIL's own measurements kept
     assert fitted.estimator.structure.q_learned.shape == (2, 6)
     assert len(fitted.extra["kalman"]["model_error"]) == 2
+
+
+def test_ccil_kalman_posterior_pair_is_ccil_kalman_acting_on_one_drawn_pair_per_step() -> None:
+    from rail.models.kalman import PosteriorPairs
+    from tests.test_dynamics import tiny_dynamics
+
+    tiny = dataclasses.asdict(tiny_dynamics())
+    own = {"ccil": {"dynamics": {"Hopper-v5": tiny}}, "kalman": {"dynamics": tiny}}
+    pair, _, _ = fit_ccil_kalman("ccil-kalman-posterior-pair", ccil=None, kalman=None, ccil_kalman=own)
+    base, _, _ = fit_ccil_kalman("ccil-kalman")
+    for name, value in base.policy.state_dict().items():
+        torch.testing.assert_close(pair.policy.state_dict()[name], value, rtol=0, atol=0)
+    assert (pair.estimator.posterior_spread, pair.estimator.posterior_pairs) == (1.5, 1)
+    np.testing.assert_array_equal(pair.estimator.structure.q_learned, base.estimator.structure.q_learned)
+    points = pair.estimator.start()
+    assert isinstance(points, PosteriorPairs)
+    assert points.reset(np.zeros((2, 3, 11))).shape == (2, 3, 2, 11)
 
 
 def test_ccil_kalman_sim_is_ccils_policy_on_the_simulators_estimator() -> None:

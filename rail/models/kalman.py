@@ -399,9 +399,10 @@ class KalmanSpec:
     q_scale: float = 1.0
     simulator: str = ""  # the env whose MuJoCo model is the process model, where `dynamics` is None
     told_noise: np.ndarray | None = None  # probes only: r per dim, given instead of estimated
-    posterior_spread: float = 0.0  # > 0: the policy acts on the posterior's points (PosteriorPoints)
+    posterior_spread: float = 0.0  # > 0: the policy acts on points of its posterior, widened by this factor
+    posterior_pairs: int = 0  # with a spread: 0 acts on the cubature points, m > 0 on m drawn pairs per step
 
-    def start(self) -> KalmanEstimator | PosteriorPoints:
+    def start(self) -> KalmanEstimator | PosteriorPoints | PosteriorPairs:
         learned = self.structure.learned
         process = (
             LearnedProcess(self.dynamics, learned)
@@ -411,12 +412,16 @@ class KalmanSpec:
         filtering = KalmanEstimator(
             self.structure, process, min_rate=self.min_rate, q_scale=self.q_scale, told_noise=self.told_noise
         )
-        return PosteriorPoints(filtering, self.posterior_spread) if self.posterior_spread > 0 else filtering
+        if self.posterior_spread <= 0:
+            return filtering
+        if self.posterior_pairs > 0:
+            return PosteriorPairs(filtering, self.posterior_spread, self.posterior_pairs)
+        return PosteriorPoints(filtering, self.posterior_spread)
 
 
 class PosteriorPoints:
     """A filter whose policy acts on its posterior N(x̂, P) rather than on x̂: reset and step give the 2d
-    cubature points x̂ ± c √d s_j (s_j the columns of P's symmetric square root), (N, B, 2d, d), and the
+    cubature points x̂ ± c √d s_j (s_j = √λ_j u_j, P's principal axes: an eigenvector root), (N, B, 2d, d), and the
     evaluation averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in
     expectation, from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's
     own width, more widens it where the filter is overconfident."""
@@ -431,10 +436,39 @@ class PosteriorPoints:
         return self._points(self.filtering.step(action, obs, alive))
 
     def _points(self, x: np.ndarray) -> np.ndarray:
-        w, v = np.linalg.eigh(self.filtering.P)
-        roots = v * np.sqrt(np.maximum(w, 0.0))[..., None, :]  # roots @ roots.T = P, columns s_j
+        roots = principal_roots(self.filtering.P)
         offsets = np.swapaxes(roots, -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
         return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
+
+
+class PosteriorPairs:
+    """The same average from 2m points instead of 2d (the online budget): m antithetic pairs x̂ ± c R ξ_i,
+    R a root of P and ξ_i ~ N(0, I) drawn afresh each step, (N, B, 2m, d). Each step's average is an unbiased
+    estimate of E_{N(x̂, c²P)}[μ] whose first-order error cancels within a pair, so what is left of the
+    draw is the curvature's share, and the closed loop averages it over steps. The draws are seeded: an
+    evaluation gives the same actions each time."""
+
+    def __init__(self, filtering: KalmanEstimator, spread: float, pairs: int, seed: int = 0) -> None:
+        self.filtering, self.spread, self.pairs = filtering, spread, pairs
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return self._points(self.filtering.reset(obs))
+
+    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+        return self._points(self.filtering.step(action, obs, alive))
+
+    def _points(self, x: np.ndarray) -> np.ndarray:
+        draws = self.rng.standard_normal((*x.shape[:-1], self.pairs, x.shape[-1]))
+        offsets = np.einsum("...ij,...mj->...mi", principal_roots(self.filtering.P), draws) * self.spread
+        return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
+
+
+def principal_roots(P: np.ndarray) -> np.ndarray:
+    """R with R Rᵀ = P whose columns are P's principal axes √λ_j u_j (eigh; a PSD P's rounding-negative
+    eigenvalues count as 0)."""
+    w, v = np.linalg.eigh(P)
+    return v * np.sqrt(np.maximum(w, 0.0))[..., None, :]
 
 
 def select_estimator(spec: KalmanSpec, k: int) -> KalmanSpec:
@@ -453,6 +487,7 @@ def save_kalman(path: Path, spec: KalmanSpec) -> None:
         "min_rate": spec.min_rate,
         "q_scale": spec.q_scale,
         "posterior_spread": spec.posterior_spread,
+        "posterior_pairs": spec.posterior_pairs,
     }
     if spec.dynamics is not None:
         save_model(path, spec.dynamics, extra)
@@ -480,7 +515,7 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
             f"{path}: a simulator estimator for {len(structure.prior_mean)} observation dims and "
             f"{len(structure.q_learned)} seeds, the policy has {obs_dim} and {len(seeds)} (rerun `dvc repro`)"
         )
-    # a file from before the process-noise scale or the posterior's points has none: 1, 0
+    # a file from before the process-noise scale or the posterior's points has none: 1, 0, 0
     return KalmanSpec(
         structure,
         model,
@@ -488,4 +523,5 @@ def load_kalman(path: Path, *, obs_dim: int, act_dim: int, seeds: list[int]) -> 
         extra.get("q_scale", 1.0),
         extra.get("simulator", ""),
         posterior_spread=extra.get("posterior_spread", 0.0),
+        posterior_pairs=extra.get("posterior_pairs", 0),
     )

@@ -29,7 +29,7 @@ class Settings:
     # closed loop (its process noise is ×16 the clean error, and still too little), so the average is taken
     # wider. Chosen on tuning episodes, not the protocol's, with P's Cholesky columns: c = 1 / 1.5 / 2 / 3
     # scored 79.3 / 87.4 / 90.2 / 77.6 at raw σ = 0.1 and 60.0 / 65.3 / 65.7 / 40.1 at 0.2 (μ(x̂): 71.8 /
-    # 49.4); 1.5 for its margin from the fall at 3. With the symmetric root used here: 91.6 / 68.8 (docs/kalman.md)
+    # 49.4); 1.5 for its margin from the fall at 3. On P's principal axes, used here: 91.6 / 68.8 (docs/kalman.md)
     posterior_spread: float = 1.5
 
     def __post_init__(self) -> None:
@@ -47,7 +47,8 @@ def fit(
     return on_posterior(fitted, options.posterior_spread)
 
 
-def on_posterior(fitted: Fitted, spread: float) -> Fitted:
-    """`fitted` (a policy on a Kalman estimator) acting on its estimator's posterior points instead."""
-    estimator = dataclasses.replace(fitted.estimator, posterior_spread=spread)
+def on_posterior(fitted: Fitted, spread: float, pairs: int = 0) -> Fitted:
+    """`fitted` (a policy on a Kalman estimator) acting on points of its estimator's posterior instead: the
+    cubature points, or `pairs` antithetic pairs drawn per step."""
+    estimator = dataclasses.replace(fitted.estimator, posterior_spread=spread, posterior_pairs=pairs)
     return dataclasses.replace(fitted, estimator=estimator)
