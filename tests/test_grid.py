@@ -107,6 +107,9 @@ def test_paper_yaml_is_checked(tmp_path: Path) -> None:
     bad.write_text("seeds_per_cell_of: {Ant-v5: {stable-bc: 0}}\n")
     with pytest.raises(RailError, match=r"field 'seeds_per_cell_of': Ant-v5 stable-bc: must be >= 1"):
         load_paper(bad)
+    bad.write_text("methods: [bc-expert, rail]\nablations: {rail: [ccil]}\n")
+    with pytest.raises(RailError, match=r"field 'ablations': 'ccil' is not one of methods"):
+        load_paper(bad)
     assert load_paper("paper.yaml").seeds == list(range(10))
 
 
@@ -205,6 +208,14 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
     sizes = dataclasses.replace(paper.discriminator_sizes, expert_episodes=[])  # a grid without that figure
     write_paper_report(dataclasses.replace(paper, discriminator_sizes=sizes), params, reports, tmp_path / "m")
     assert not figure.exists() and "## Regulariser" in (reports / "paper.md").read_text()
+    assert "## Ablations" not in text  # none asked for
+    ablated = dataclasses.replace(paper, ablations={"rail": ["bc-expert"]})
+    write_paper_report(ablated, params, reports, tmp_path / "m")
+    ablations = (reports / "paper.md").read_text().split("## Ablations, `raw` noise")[1].split("##")[0]
+    rows = [line for line in ablations.splitlines() if line.startswith("| Hopper-v5 |")]
+    assert "| rail − bc-expert |" in ablations and len(rows) == 3  # one row per σ of the protocol
+    delta = metrics["raw"]["Hopper-v5"]["rail"]["sigma=0.2"]["delta_to_bc-expert"]
+    assert f"{delta['mean']:+.1f}" in rows[-1]  # the same seed-paired difference as the main table's
 
 
 @pytest.mark.agents

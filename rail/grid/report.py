@@ -266,6 +266,28 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
     return text + aggregate_section(methods, ref, by_env, metrics)
 
 
+def ablation_section(grid: Grid, space: str) -> str:
+    """Each of paper.yaml's `ablations` methods against its variants, seed-paired, on every env and σ where
+    it has results."""
+    parts = []
+    for method, variants in grid.paper.ablations.items():
+        rows = []
+        for env_id in grid.paper.envs:
+            data = data_spec(grid.params, env_id)
+            mine = grid.scores(data, method).get(space, {})
+            theirs = {v: grid.scores(data, v).get(space, {}) for v in variants}
+            for sigma, scores in sorted(mine.items()):
+                diffs = (_paired(scores, theirs[v].get(sigma, {})) for v in variants)
+                rows.append([env_id, f"{sigma:g}", *(_diff_text(d, signed=True) for d in diffs)])
+        header = ["env", "σ", *(f"{method} − {v}" for v in variants)]
+        parts.append(markdown_table(header, rows) if rows else f"{method}: no result yet.\n")
+    return (
+        "Seed-paired difference [95% CI] of a method to each variant with one of its pieces removed or "
+        "replaced (`paper.yaml` `ablations`); * = the CI excludes 0. Only envs where the method has results."
+        "\n\n" + "\n".join(parts)
+    )
+
+
 def _paper_numbers(env_id: str, sigma: float) -> dict[str, float]:
     """The paper's offline table at (env, σ): column -> score; empty where it has none."""
     if sigma not in SIGMAS:
@@ -820,6 +842,9 @@ def write_paper_report(paper: PaperConfig, params: Params, reports: Path, metric
         metrics[space] = {}
         title = "Headline: offline table" if i == 0 else "Second offline table"
         parts.append(f"## {title}, `{space}` noise\n\n" + offline_section(grid, space, metrics[space]))
+    if paper.ablations:
+        for space in params.evaluate.noise_spaces:
+            parts.append(f"## Ablations, `{space}` noise\n\n" + ablation_section(grid, space))
     parts.append("## Regulariser: ISWBC vs RAIL\n\n" + regulariser_section(grid))
     coverage: dict[str, Any] = {}
     parts.append("## Coverage of the supplementary data\n\n" + coverage_section(grid, coverage))

@@ -117,6 +117,8 @@ class PaperConfig:
         default_factory=lambda: ["bc-expert", "bc-all", "iswbc", "rail", "rail-filter"]
     )
     reference: str = "bc-expert"  # the method every seed-paired difference is taken to
+    # method -> its variants, each with one piece removed or replaced: the report's seed-paired ablation tables
+    ablations: dict[str, list[str]] = field(default_factory=dict)
     coverage: CoverageConfig = field(default_factory=CoverageConfig)
     discriminator_sizes: DiscriminatorSizesConfig = field(default_factory=DiscriminatorSizesConfig)
     tsne: TsneConfig = field(default_factory=TsneConfig)
@@ -141,6 +143,9 @@ class PaperConfig:
         for m in [*self.methods, self.coverage.method, *self.discriminator_sizes.methods]:
             _check(split_method(m)[0] in method_names(), "methods", f"unknown method {m!r}")
         _check(self.reference in self.methods, "reference", "must be one of methods")
+        for m, variants in self.ablations.items():
+            for name in (m, *variants):
+                _check(name in self.methods, "ablations", f"{name!r} is not one of methods")
 
     def blocks(self, env_id: str, method: str) -> list[tuple[int, ...]]:
         """The seed blocks of `method`'s offline cells on `env_id`."""

@@ -65,5 +65,10 @@ def _restrict(
         if unknown:
             raise RailError(f"--methods {unknown[0]}: not in {paper_path} field 'methods' {paper.methods}")
         keep = {*methods, paper.reference}  # every difference is taken to it
-        paper = dataclasses.replace(paper, methods=[m for m in paper.methods if m in keep])
+        ablations = {m: [v for v in vs if v in keep] for m, vs in paper.ablations.items() if m in keep}
+        paper = dataclasses.replace(
+            paper,
+            methods=[m for m in paper.methods if m in keep],
+            ablations={m: vs for m, vs in ablations.items() if vs},
+        )
     return paper
