@@ -18,7 +18,8 @@ methods: [bc-expert, bc-all, iswbc, iswbc-sample, rail, rail-filter, ccil, dwbc,
 # ccil-kalman-posterior-pair: the same average from one antithetic pair of drawn points per step (2 policy
 # evaluations instead of 2d: an online step's budget)
 reference: bc-expert                     # every seed-paired difference is taken to it
-ablations:                               # method: its variants, one piece removed or replaced each (seed-paired tables)
+ablations:                               # method: variants lacking or replacing a piece of it (seed-paired tables)
+  # ccil-kalman-sim differs in two: the robot's model, and acting on x̂
   ccil-kalman-posterior: [ccil-kalman, bc-kalman-posterior, ccil-kalman-posterior-pair, ccil-kalman-sim, ccil]
 coverage:                                # the paper's two coverage tables (σ = 0.05, 0.2): method with D_S = these tiers
   method: rail

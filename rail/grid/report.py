@@ -282,8 +282,9 @@ def ablation_section(grid: Grid, space: str) -> str:
         header = ["env", "σ", *(f"{method} − {v}" for v in variants)]
         parts.append(markdown_table(header, rows) if rows else f"{method}: no result yet.\n")
     return (
-        "Seed-paired difference [95% CI] of a method to each variant with one of its pieces removed or "
-        "replaced (`paper.yaml` `ablations`); * = the CI excludes 0. Only envs where the method has results."
+        "Seed-paired difference [95% CI] of a method to each variant it is set against in `paper.yaml` "
+        "`ablations` (each lacks or replaces a piece of it); * = the CI excludes 0. Only envs where the method "
+        "has results."
         "\n\n" + "\n".join(parts)
     )
 
