@@ -288,6 +288,17 @@ def test_the_policy_acts_on_the_estimate() -> None:
     np.testing.assert_array_equal(evaluate_policy(policy, "Hopper-v5", estimator=_Echo(), **kw), plain)
 
 
+def follow_the_spring(points: Any) -> np.ndarray:
+    """What a posterior rule hands the policy after 20 noisy steps of 3 random-walk episodes."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 1e-2, (1, 3, 2))
+    seen = points.reset(x + rng.normal(0, SIGMA, x.shape))
+    for _ in range(20):
+        x = x + rng.normal(0, 1e-2, x.shape)
+        seen = points.step(np.zeros((1, 3, 1)), x + rng.normal(0, SIGMA, x.shape))
+    return seen
+
+
 @pytest.mark.parametrize("spread", [1.0, 2.0])
 def test_the_posterior_points_have_the_estimate_as_mean_and_the_widened_posterior_as_covariance(
     spread: float,
@@ -295,12 +306,7 @@ def test_the_posterior_points_have_the_estimate_as_mean_and_the_widened_posterio
     from rail.models.kalman import PosteriorPoints
 
     points = PosteriorPoints(KalmanEstimator(spring_structure(), spring), spread)
-    rng = np.random.default_rng(0)
-    x = rng.normal(0, 1e-2, (1, 3, 2))
-    seen = points.reset(x + rng.normal(0, SIGMA, x.shape))
-    for _ in range(20):
-        x = x + rng.normal(0, 1e-2, x.shape)
-        seen = points.step(np.zeros((1, 3, 1)), x + rng.normal(0, SIGMA, x.shape))
+    seen = follow_the_spring(points)
     filtering = points.filtering
     assert seen.shape == (1, 3, 4, 2)  # 2d points per episode
     np.testing.assert_allclose(seen.mean(2), filtering.x, atol=1e-12)
@@ -314,13 +320,7 @@ def test_the_posterior_pairs_are_seeded_antithetic_draws_from_the_widened_poster
 
     def follow(pairs: int) -> tuple[PosteriorPairs, np.ndarray]:
         points = PosteriorPairs(KalmanEstimator(spring_structure(), spring), 1.5, pairs)
-        rng = np.random.default_rng(0)
-        x = rng.normal(0, 1e-2, (1, 3, 2))
-        seen = points.reset(x + rng.normal(0, SIGMA, x.shape))
-        for _ in range(20):
-            x = x + rng.normal(0, 1e-2, x.shape)
-            seen = points.step(np.zeros((1, 3, 1)), x + rng.normal(0, SIGMA, x.shape))
-        return points, seen
+        return points, follow_the_spring(points)
 
     points, seen = follow(4000)
     P = points.filtering.P
