@@ -421,10 +421,10 @@ class KalmanSpec:
 
 class PosteriorPoints:
     """A filter whose policy acts on its posterior N(x̂, P) rather than on x̂: reset and step give the 2d
-    cubature points x̂ ± c √d s_j (s_j = √λ_j u_j, P's principal axes: an eigenvector root), (N, B, 2d, d), and the
-    evaluation averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in
-    expectation, from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's
-    own width, more widens it where the filter is overconfident."""
+    cubature points x̂ ± c √d s_j (s_j = √λ_j u_j, P's principal axes), (N, B, 2d, d), and the evaluation
+    averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in expectation,
+    from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's own width, more
+    widens it where the filter is overconfident."""
 
     def __init__(self, filtering: KalmanEstimator, spread: float) -> None:
         self.filtering, self.spread = filtering, spread
