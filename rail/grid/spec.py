@@ -117,7 +117,7 @@ class PaperConfig:
         default_factory=lambda: ["bc-expert", "bc-all", "iswbc", "rail", "rail-filter"]
     )
     reference: str = "bc-expert"  # the method every seed-paired difference is taken to
-    # method -> its variants, each with one piece removed or replaced: the report's seed-paired ablation tables
+    # method -> the variants set against it (each lacks or replaces a piece): the report's ablation tables
     ablations: dict[str, list[str]] = field(default_factory=dict)
     coverage: CoverageConfig = field(default_factory=CoverageConfig)
     discriminator_sizes: DiscriminatorSizesConfig = field(default_factory=DiscriminatorSizesConfig)

@@ -419,12 +419,9 @@ class KalmanSpec:
         return PosteriorPoints(filtering, self.posterior_spread)
 
 
-class PosteriorPoints:
-    """A filter whose policy acts on its posterior N(x̂, P) rather than on x̂: reset and step give the 2d
-    cubature points x̂ ± c √d s_j (s_j = √λ_j u_j, P's principal axes), (N, B, 2d, d), and the evaluation
-    averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in expectation,
-    from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's own width, more
-    widens it where the filter is overconfident."""
+class _OnPosterior(abc.ABC):
+    """A filter whose reset and step hand the policy points of its posterior N(x̂, c²P), (N, B, K, d): the
+    evaluation averages the policy's actions over them."""
 
     def __init__(self, filtering: KalmanEstimator, spread: float) -> None:
         self.filtering, self.spread = filtering, spread
@@ -436,12 +433,26 @@ class PosteriorPoints:
         return self._points(self.filtering.step(action, obs, alive))
 
     def _points(self, x: np.ndarray) -> np.ndarray:
-        roots = principal_roots(self.filtering.P)
-        offsets = np.swapaxes(roots, -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
+        """x̂ ± each offset, the offsets (N, B, K/2, d) scaled to the widened posterior."""
+        offsets = self._offsets(x, principal_roots(self.filtering.P))
         return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
 
+    @abc.abstractmethod
+    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray: ...
 
-class PosteriorPairs:
+
+class PosteriorPoints(_OnPosterior):
+    """A filter whose policy acts on its posterior N(x̂, P) rather than on x̂: reset and step give the 2d
+    cubature points x̂ ± c √d s_j (s_j = √λ_j u_j, P's principal axes), (N, B, 2d, d), and the evaluation
+    averages the policy's actions over them, E[μ(x)] for μ(x̂): the action that errs least, in expectation,
+    from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's own width, more
+    widens it where the filter is overconfident."""
+
+    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray:
+        return np.swapaxes(roots, -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
+
+
+class PosteriorPairs(_OnPosterior):
     """The same average from 2m points instead of 2d (the online budget): m antithetic pairs x̂ ± c R ξ_i,
     R a root of P and ξ_i ~ N(0, I) drawn afresh each step, (N, B, 2m, d). Each step's average is an unbiased
     estimate of E_{N(x̂, c²P)}[μ] whose first-order error cancels within a pair, so what is left of the
@@ -449,19 +460,12 @@ class PosteriorPairs:
     evaluation gives the same actions each time."""
 
     def __init__(self, filtering: KalmanEstimator, spread: float, pairs: int, seed: int = 0) -> None:
-        self.filtering, self.spread, self.pairs = filtering, spread, pairs
-        self.rng = np.random.default_rng(seed)
+        super().__init__(filtering, spread)
+        self.pairs, self.rng = pairs, np.random.default_rng(seed)
 
-    def reset(self, obs: np.ndarray) -> np.ndarray:
-        return self._points(self.filtering.reset(obs))
-
-    def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
-        return self._points(self.filtering.step(action, obs, alive))
-
-    def _points(self, x: np.ndarray) -> np.ndarray:
+    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray:
         draws = self.rng.standard_normal((*x.shape[:-1], self.pairs, x.shape[-1]))
-        offsets = np.einsum("...ij,...mj->...mi", principal_roots(self.filtering.P), draws) * self.spread
-        return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
+        return np.einsum("...ij,...mj->...mi", roots, draws) * self.spread
 
 
 def principal_roots(P: np.ndarray) -> np.ndarray:
