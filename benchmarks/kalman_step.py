@@ -9,7 +9,8 @@ online loop's case) and for a batch of 10 seeds × 10 episodes (the evaluation's
 env. With --posterior-spread, also the filter and the policy's action together (params.yaml's policy,
 untrained), acting on x̂, on the posterior's cubature points (`*-posterior` methods: 2d policy evaluations and
 one d × d eigendecomposition more per step) and on m drawn antithetic pairs (`ccil-kalman-posterior-pair`: 2m
-evaluations and the same eigendecomposition). Prints µs per step and the ratio; one thread, as the grid's workers run.
+evaluations and the same eigendecomposition); for one episode through the online run's compiled per-step path.
+Prints µs per step and the ratio; one thread, as the grid's workers run.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from rail.models.kalman import (
 )
 from rail.models.nets import GaussianPolicy
 from rail.models.numpy_nets import NumpyPolicy
+from rail.online.run import choose_action
 
 
 def structure_for(env, n_models: int) -> Structure:
@@ -108,7 +110,7 @@ def main() -> None:
             f"= {us / (n * b) / env_us:.2f}× env.step"
         )
         if args.posterior_spread > 0:
-            act_on = policy_actor(n, d, act)
+            act_on = policy_actor(n, b, d, act)
             rules = (
                 ("x̂", kf),
                 ("the posterior's cubature points", PosteriorPoints(kf, args.posterior_spread)),
@@ -127,18 +129,21 @@ def main() -> None:
 
 
 def acting_step(act_on, filtering, actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
-    return act_on(filtering.step(actions, obs), 0)
+    return act_on(filtering.step(actions, obs))
 
 
-def policy_actor(n: int, d: int, act: int):
-    """act(seen, t) of params.yaml's policy (untrained, n seeds) as the evaluation runs it, points or not."""
+def policy_actor(n: int, b: int, d: int, act: int):
+    """act(seen) of params.yaml's policy (untrained, n seeds): for one episode, the online run's compiled
+    per-step path (`choose_action`, μ or the points' mean μ); for a batch, the evaluation's."""
     cfg = load_params().policy
     policy = GaussianPolicy(
         n_models=n, obs_dim=d, act_dim=act, hidden=cfg.hidden, seeds=list(range(n)), obs_mean=np.zeros(d),
         obs_std=np.ones(d), log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max,
     )  # fmt: skip
-    mean_action = NumpyPolicy(policy)
-    return lambda seen, t: actions_on(lambda x, t: mean_action(x), seen, t)
+    actor, rng, unbounded = NumpyPolicy(policy), np.random.default_rng(0), np.full(act, np.inf)
+    if n * b == 1:
+        return lambda seen: choose_action(actor, seen[0, 0], rng, 0.0, -unbounded, unbounded)
+    return lambda seen: actions_on(lambda x, t: actor(x), seen, 0)
 
 
 if __name__ == "__main__":

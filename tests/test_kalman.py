@@ -336,6 +336,19 @@ def test_the_posterior_pairs_are_seeded_antithetic_draws_from_the_widened_poster
     np.testing.assert_allclose(roots @ np.swapaxes(roots, -1, -2), P, rtol=1e-9, atol=1e-15)
 
 
+def test_one_episodes_pairs_are_the_batched_ones_and_a_singular_posterior_still_draws() -> None:
+    from rail.models.kalman import PosteriorPairs, _OnPosterior
+
+    filtering = KalmanEstimator(spring_structure(), spring)
+    x = filtering.reset(np.array([[[0.1, -0.2]]]))
+    row, batched = (PosteriorPairs(filtering, 1.5, 3) for _ in range(2))
+    np.testing.assert_allclose(row._points(x), _OnPosterior._points(batched, x), rtol=1e-12, atol=1e-15)
+    filtering.P = np.array([[[[1.0, 1.0], [1.0, 1.0]]]])  # rank 1: no Cholesky factor without the jitter
+    seen = PosteriorPairs(filtering, 1.0, 2000)._points(x)[0, 0] - x[0, 0]
+    np.testing.assert_allclose(seen.T @ seen / len(seen), filtering.P[0, 0], atol=0.1)
+    np.testing.assert_allclose(seen[:, 0], seen[:, 1], atol=1e-3)  # on its one axis, to √(1e-9) of P
+
+
 def test_a_policy_on_points_acts_with_the_mean_of_its_actions_on_them() -> None:
     from rail.evaluation import actions_on
 
@@ -498,16 +511,17 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     tiny = dataclasses.asdict(tiny_dynamics(data="all", lipschitz="none"))
     own = {"bc-kalman": {"dynamics": tiny}, "ccil-kalman": {"ccil": {"dynamics": {"Hopper-v5": tiny}}}}
     own["ccil-kalman"]["kalman"] = {"dynamics": tiny}
+    own["ccil-kalman-posterior-pair"] = {"ccil_kalman": own["ccil-kalman"]}
     params = dataclasses.replace(tiny_params(agents_dir), methods=own)
     paper = dataclasses.replace(
         tiny_paper(tmp_path / "results"),
         seeds=[0, 1],
-        methods=["bc-expert", "bc-kalman", "ccil-kalman"],
+        methods=["bc-expert", "bc-kalman", "ccil-kalman", "ccil-kalman-posterior-pair"],
         coverage=dataclasses.replace(PaperConfig().coverage, sets={}),
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
         online=dataclasses.replace(
             PaperConfig().online,
-            methods=["ccil-kalman-frozen", "ccil-kalman-online"],
+            methods=["ccil-kalman-frozen", "ccil-kalman-online", "ccil-kalman-posterior-pair-frozen"],
             sigmas=[0.2],
             noise_spaces=["raw"],
         ),
@@ -515,7 +529,7 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     store = ResultStore(Path(paper.results))
     tasks = plan(paper, params, store).tasks
     models = [t for t in tasks if t.name == "dynamics"]
-    assert len(models) == 2  # CCIL's and the filter's (shared by both Kalman methods), of the same settings
+    assert len(models) == 2  # CCIL's and the filter's (shared by every Kalman method), of the same settings
     assert {t.cell.settings.get("anneal", False) for t in models} == {False, True}
     run_grid(paper, params, LocalExecutor(), log=lambda line: None)
     cells = {c.method: c for c in paper_cells(paper, params) if c.kind == "offline"}
@@ -529,14 +543,23 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     ]  # CCIL's labels from the grid's shared dynamics cell, its filter
     assert len(ccil_kalman["labels"]["kept"]) == 2 and len(ccil_kalman["kalman"]["model_error"]) == 2
     assert ccil_kalman["kalman"] == stored["bc-kalman"]["extra"]["kalman"]  # one process model
-    # online: both runs deploy ccil-kalman's offline cell; only ccil-kalman-online updates (once per episode)
+    pair = stored["ccil-kalman-posterior-pair"]
+    assert pair["final_nll"] == stored["ccil-kalman"]["final_nll"]  # the same policy, acting on drawn pairs
+    assert pair["evaluation"]["raw"]["sigma=0.2"] != stored["ccil-kalman"]["evaluation"]["raw"]["sigma=0.2"]
+    # online: each run deploys its START's offline cell; only ccil-kalman-online updates (once per episode)
     starts = {t.cell.method: t.deps[2] for t in tasks if t.name == "online"}
-    assert set(starts.values()) == {cells["ccil-kalman"].key}
+    assert starts == {
+        "ccil-kalman-frozen": cells["ccil-kalman"].key,
+        "ccil-kalman-online": cells["ccil-kalman"].key,
+        "ccil-kalman-posterior-pair-frozen": cells["ccil-kalman-posterior-pair"].key,
+    }
     runs = {c.method: store.load(c)["runs"] for c in paper_cells(paper, params) if c.kind == "online"}
     for seed in ("0", "1"):
         frozen, online = (runs[m][seed]["episodes"] for m in ("ccil-kalman-frozen", "ccil-kalman-online"))
         assert [e["updates"] for e in frozen] == [0, 0] and [e["updates"] for e in online] == [1, 1]
         assert frozen[0]["return"] == online[0]["return"]  # the same policy and filter until the first update
+        on_pairs = runs["ccil-kalman-posterior-pair-frozen"][seed]["episodes"]
+        assert [e["updates"] for e in on_pairs] == [0, 0] and on_pairs[0]["return"] != frozen[0]["return"]
 
 
 # ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------
@@ -666,13 +689,16 @@ def test_a_selected_estimator_gives_that_seeds_estimates() -> None:
     assert select_estimator(spec, 1).dynamics.kwargs["seeds"] == [4]
 
 
-def test_an_online_run_refuses_a_policy_that_acts_on_posterior_points() -> None:
+def test_an_online_run_refuses_drawn_actions_from_a_policy_on_posterior_points() -> None:
+    from rail.config import OnlineConfig
     from rail.stages.online import Run, build_run
 
     spec = KalmanSpec(spring_structure(), tiny_dynamics([0]), posterior_spread=2.0)
-    run = Run("Hopper-v5", "ccil-kalman-online", 0.1, 0, 0.5, 2)
-    with pytest.raises(RailError, match="posterior points"):
-        build_run(None, run, None, None, None, None, None, None, estimator=spec)  # type: ignore[arg-type]
+    run = Run("Hopper-v5", "frozen", 0.1, 0, 0.5, 2)  # acts as online.act says: sampled
+    with pytest.raises(
+        RailError, match=r'frozen: .*posterior points.*scale 1.0\): give the method ACT = "mean"'
+    ):
+        build_run(OnlineConfig(act="sample"), run, None, None, None, None, None, None, estimator=spec)  # type: ignore[arg-type]
 
 
 def _transition(s: np.ndarray, a: np.ndarray, s_next: np.ndarray, end: bool) -> Any:

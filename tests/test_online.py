@@ -26,6 +26,7 @@ from rail.errors import RailError
 from rail.models.density import GMMDensity, InclusionTable
 from rail.models.nets import Discriminator, select_model
 from rail.models.numpy_nets import NumpyDiscriminator, NumpyPolicy
+from rail.online.run import run_episodes
 from rail.online.shift import ShiftScorer, UpdateTimeManager
 from rail.stages.audit import episode_table, run_audit
 from rail.stages.density import run_density
@@ -138,6 +139,9 @@ def test_numpy_inference_matches_torch_and_select_model_picks_one_seed() -> None
     np.testing.assert_array_equal(
         actor.act(obs, noise, -np.full(2, 0.1), np.full(2, 0.1)), np.clip(sampled, -0.1, 0.1)
     )
+    points = np.stack([obs, obs + 1, obs - 2])  # a filter's posterior points: the mean of their μ
+    want_mean = np.mean([actor.act(p, np.zeros(2), -unbounded, unbounded) for p in points], 0)
+    np.testing.assert_allclose(actor.mean_act(points), want_mean, rtol=1e-6, atol=1e-7)
     disc = Discriminator(
         n_models=1, obs_dim=5, act_dim=2, hidden=[16, 16], seeds=[0], obs_mean=mean, obs_std=std, clip=0.01
     )
@@ -342,6 +346,30 @@ def test_with_an_estimator_the_policy_and_the_learner_see_its_estimates(in_repo:
         np.testing.assert_array_equal(step.obs, estimator.seen[k] + 1)
         np.testing.assert_array_equal(step.next_obs, estimator.seen[k + 1] + 1)
         np.testing.assert_array_equal(step.action, estimator.actions[k])  # the filter hears each action
+
+
+class _Pair(_Shift):
+    """An estimator that hands the policy two points, the observation + 1 and + 3: their mean is + 2."""
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        self.seen.append(obs[0, 0].copy())
+        return np.stack([obs + 1, obs + 3], -2)
+
+
+def test_on_posterior_points_the_policy_takes_their_mean_action_and_the_rest_sees_their_mean(
+    in_repo: Path,
+) -> None:
+    spec, _ = prepare(tiny_online(episodes=1), Run("Hopper-v5", "frozen-mean", 0.1, 0, 0.5, 1))
+    estimator, learner = _Pair(), _Keep()
+    run_episodes(dataclasses.replace(spec, estimator=estimator, learner=learner), None, "pair")
+    actor, space = NumpyPolicy(spec.policy), spec.env.action_space
+    assert len(learner.steps) == len(estimator.actions) > 0
+    for k, step in enumerate(learner.steps):
+        seen = estimator.seen[k][None, None]
+        np.testing.assert_allclose(step.obs, estimator.seen[k] + 2, rtol=1e-15)
+        mean_action = (actor(seen + 1) + actor(seen + 3))[0, 0] / 2
+        np.testing.assert_allclose(step.action, np.clip(mean_action, space.low, space.high), atol=1e-5)
+        np.testing.assert_array_equal(step.action, estimator.actions[k])
 
 
 KILLED_RUN = """

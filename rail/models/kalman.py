@@ -28,7 +28,7 @@ from rail.data.offline import OfflineData
 from rail.envs import make_env
 from rail.errors import RailError
 from rail.models.dynamics import EPS, DynamicsModel, select_dynamics
-from rail.models.kernels import ekf_row_step, relu_mlp_jacobian_row
+from rail.models.kernels import PAIR_JITTER, ekf_row_step, posterior_pairs_row, relu_mlp_jacobian_row
 from rail.models.nets import read_model, save_model, write_payload
 
 ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
@@ -434,11 +434,11 @@ class _OnPosterior(abc.ABC):
 
     def _points(self, x: np.ndarray) -> np.ndarray:
         """x̂ ± each offset, the offsets (N, B, K/2, d) scaled to the widened posterior."""
-        offsets = self._offsets(x, principal_roots(self.filtering.P))
+        offsets = self._offsets(x, self.filtering.P)
         return np.concatenate([x[..., None, :] + offsets, x[..., None, :] - offsets], -2)
 
     @abc.abstractmethod
-    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray: ...
+    def _offsets(self, x: np.ndarray, P: np.ndarray) -> np.ndarray: ...
 
 
 class PosteriorPoints(_OnPosterior):
@@ -448,23 +448,33 @@ class PosteriorPoints(_OnPosterior):
     from the expert's at a state the filter is unsure of. c = `spread`; 1 is the posterior's own width, more
     widens it where the filter is overconfident."""
 
-    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray:
-        return np.swapaxes(roots, -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
+    def _offsets(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        return np.swapaxes(principal_roots(P), -1, -2) * (self.spread * np.sqrt(x.shape[-1]))
 
 
 class PosteriorPairs(_OnPosterior):
-    """The same average from 2m points instead of 2d (the online budget): m antithetic pairs x̂ ± c R ξ_i,
-    R a root of P and ξ_i ~ N(0, I) drawn afresh each step, (N, B, 2m, d). Each step's average is an unbiased
-    estimate of E_{N(x̂, c²P)}[μ] whose first-order error cancels within a pair, so what is left of the
-    draw is the curvature's share, and the closed loop averages it over steps. The draws are seeded: an
-    evaluation gives the same actions each time."""
+    """The same average from 2m points instead of 2d (the online budget): m antithetic pairs x̂ ± c L ξ_i,
+    L P's Cholesky factor and ξ_i ~ N(0, I) drawn afresh each step, (N, B, 2m, d). Each step's average is
+    an unbiased estimate of E_{N(x̂, c²P)}[μ] whose first-order error cancels within a pair, so what is left
+    of the draw is the curvature's share, and the closed loop averages it over steps. Any root of P gives the
+    same N(0, P) draws; Cholesky's is the cheapest (3 against 14–70 µs for eigh, d = 11–27). The draws are
+    seeded: an evaluation gives the same actions each time."""
 
     def __init__(self, filtering: KalmanEstimator, spread: float, pairs: int, seed: int = 0) -> None:
         super().__init__(filtering, spread)
         self.pairs, self.rng = pairs, np.random.default_rng(seed)
 
-    def _offsets(self, x: np.ndarray, roots: np.ndarray) -> np.ndarray:
+    def _points(self, x: np.ndarray) -> np.ndarray:
+        if x.shape[:2] != (1, 1):
+            return super()._points(x)
+        # one episode (the online loop's): one compiled call, the same draws and points as the batched path
+        draws = self.rng.standard_normal((self.pairs, x.shape[-1]))
+        return posterior_pairs_row(x[0, 0], self.filtering.P[0, 0], draws, self.spread)[None, None]
+
+    def _offsets(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         draws = self.rng.standard_normal((*x.shape[:-1], self.pairs, x.shape[-1]))
+        jitter = PAIR_JITTER * np.diagonal(P, axis1=-2, axis2=-1).max(-1)
+        roots = np.linalg.cholesky(P + jitter[..., None, None] * np.eye(x.shape[-1]))
         return np.einsum("...ij,...mj->...mi", roots, draws) * self.spread
 
 

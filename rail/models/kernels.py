@@ -32,6 +32,15 @@ def mlp_row(x: np.ndarray, weights: tuple, biases: tuple) -> np.ndarray:
 
 
 @njit(cache=True)
+def mean_mlp_rows(points: np.ndarray, weights: tuple, biases: tuple, width: int) -> np.ndarray:
+    """The mean over the rows of `points` (K, in) of their first `width` outputs through `mlp_row`."""
+    total = np.zeros(width)
+    for k in range(points.shape[0]):
+        total += mlp_row(points[k], weights, biases)[:width]
+    return total / points.shape[0]
+
+
+@njit(cache=True)
 def gaussian_action(
     out: np.ndarray,
     noise: np.ndarray,
@@ -157,3 +166,22 @@ def ekf_row_step(
     K = np.linalg.solve(S, P_pred).T  # P S⁻¹, both symmetric
     P_new = P_pred - K @ P_pred
     return x_pred + K @ innovation, (P_new + P_new.T) / 2
+
+
+# before its Cholesky factor, every variance of P grows by this share of the largest: it keeps a P that
+# rounding left barely indefinite factorable, and changes nothing a draw could show
+PAIR_JITTER = 1e-9
+
+
+@njit(cache=True)
+def posterior_pairs_row(x: np.ndarray, P: np.ndarray, draws: np.ndarray, spread: float) -> np.ndarray:
+    """One episode's `PosteriorPairs` points (2m, d): x̂ + c L ξ_i for the draws ξ (m, d), then their mirrors
+    x̂ − c L ξ_i, L the Cholesky factor of P (jittered by PAIR_JITTER)."""
+    d, m = x.shape[0], draws.shape[0]
+    jittered = P + PAIR_JITTER * np.diag(P).max() * np.eye(d)
+    offsets = spread * (draws @ np.ascontiguousarray(np.linalg.cholesky(jittered).T))
+    points = np.empty((2 * m, d))
+    for i in range(m):
+        points[i] = x + offsets[i]
+        points[m + i] = x - offsets[i]
+    return points

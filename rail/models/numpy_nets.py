@@ -36,10 +36,19 @@ class NumpyPolicy:
     def act(self, obs: np.ndarray, noise: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """μ(s) + σ(s)·noise of model 0 for one observation (obs_dim,), clipped to [low, high]: one compiled
         call (the per-step path)."""
-        if self.members != 1:
-            raise RailError("the per-step path serves one network; an ensemble policy acts through __call__")
+        self._one_network()
         out = kernels.mlp_row(obs, self.row_weights, self.row_biases)
         return kernels.gaussian_action(out, noise, self.log_std_min, self.log_std_max, low, high)
+
+    def mean_act(self, points: np.ndarray) -> np.ndarray:
+        """The mean of model 0's μ over points (K, obs_dim), unclipped, in one compiled call (the per-step
+        path of a policy on a filter's posterior points)."""
+        self._one_network()
+        return kernels.mean_mlp_rows(points, self.row_weights, self.row_biases, self.act_dim)
+
+    def _one_network(self) -> None:
+        if self.members != 1:
+            raise RailError("the per-step path serves one network; an ensemble policy acts through __call__")
 
 
 class NumpyDiscriminator:

@@ -62,15 +62,19 @@ NO_MODEL_LOSS = {"model_loss_before": float("nan"), "model_loss_after": float("n
 
 def choose_action(
     actor: NumpyPolicy,
-    obs: np.ndarray,
+    seen: np.ndarray,
     rng: np.random.Generator,
     scale: float,
     low: np.ndarray,
     high: np.ndarray,
 ) -> np.ndarray:
-    """μ(s) + scale·σ(s)·ε clipped to [low, high]: a ~ π(·|s) at scale 1, μ(s) at 0 (which draws nothing)."""
+    """μ(s) + scale·σ(s)·ε clipped to [low, high]: a ~ π(·|s) at scale 1, μ(s) at 0 (which draws nothing).
+    On a filter's posterior points (K, obs_dim), the mean of their μ, clipped, as the offline evaluation acts
+    (at scale 0 only: `build_run`)."""
+    if seen.ndim == 2:
+        return np.clip(actor.mean_act(seen), low, high)
     noise = rng.standard_normal(actor.act_dim) * scale if scale else np.zeros(actor.act_dim)
-    return actor.act(obs, noise, low, high)
+    return actor.act(seen, noise, low, high)
 
 
 def step_record(
@@ -134,20 +138,26 @@ class _StepLog:
         self.pending.clear()
 
 
-def _estimate(filtering: Estimator | None, obs: np.ndarray, action: np.ndarray | None = None) -> np.ndarray:
-    """What the policy sees of `obs`: the observation itself, or the filter's estimate after `action` led to
-    it (no action: the episode's first)."""
+def _estimate(
+    filtering: Estimator | None, obs: np.ndarray, action: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(what the policy acts on, the state κ, the records and the learner see) after `obs`: the observation
+    itself twice; the filter's estimate after `action` led to it (no action: the episode's first) twice; or
+    the posterior's points (K, d) and their mean, the estimate (they are mirrored pairs about it)."""
     if filtering is None:
-        return obs
+        return obs, obs
     if action is None:
-        return filtering.reset(obs[None, None])[0, 0]
-    return filtering.step(action[None, None], obs[None, None], np.ones((1, 1), dtype=bool))[0, 0]
+        seen = filtering.reset(obs[None, None])[0, 0]
+    else:
+        seen = filtering.step(action[None, None], obs[None, None], np.ones((1, 1), dtype=bool))[0, 0]
+    return seen, seen.mean(0) if seen.ndim == 2 else seen
 
 
 def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunResult:
     """Play `spec.episodes` episodes with one policy that carries over. With an estimator, the policy, κ, the
-    learner and the records see its estimates in place of the noisy observations; each episode starts a new
-    filter, so an update of the estimator's model (at an episode's end) acts from the next episode on."""
+    learner and the records see its estimates in place of the noisy observations (a policy on its posterior's
+    points acts on them, the rest see their mean); each episode starts a new filter, so an update of the
+    estimator's model (at an episode's end) acts from the next episode on."""
     env, learner = spec.env, spec.learner
     actor, critic = NumpyPolicy(spec.policy), NumpyDiscriminator(spec.disc)
     rng = np.random.default_rng(spec.action_seed)
@@ -159,19 +169,19 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
     for e in tqdm(range(spec.episodes), desc=desc, unit="ep", leave=False, mininterval=2.0):
         observed, info = env.reset(seed=episode_seed(spec.seed, "online", e))
         filtering = spec.estimator.start() if spec.estimator is not None else None
-        obs, true_obs = _estimate(filtering, observed), info["true_obs"]
+        (acted_on, obs), true_obs = _estimate(filtering, observed), info["true_obs"]
         spec.utm.new_episode()
         log = _StepLog(recorder, dt)
         updates: list[dict] = []
         ret, shifted_steps, step = 0.0, 0, 0
         while True:
             kappa, p_e, p_s = spec.scorer(obs)
-            sampled = choose_action(actor, obs, rng, spec.act_scale, -unbounded, unbounded)
+            sampled = choose_action(actor, acted_on, rng, spec.act_scale, -unbounded, unbounded)
             action = np.clip(sampled, low, high)
             counted, shifted, triggered = spec.utm.step(kappa)
             qpos = sim.qpos.copy()
             next_observed, reward, terminated, truncated, info = env.step(action)
-            next_obs = _estimate(filtering, next_observed, action)
+            next_acted_on, next_obs = _estimate(filtering, next_observed, action)
             log.pending.append(
                 step_record(
                     e, step, global_step, dt, true_obs, observed, obs, qpos, action, reward, (kappa, p_e, p_s)
@@ -210,7 +220,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
                     recorder.update(update, round(global_step * dt * 1e9))
             ret += reward
             shifted_steps += shifted
-            obs, observed, true_obs = next_obs, next_observed, info["true_obs"]
+            acted_on, obs, observed, true_obs = next_acted_on, next_obs, next_observed, info["true_obs"]
             step += 1
             global_step += 1
             if terminated or truncated:

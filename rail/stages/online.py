@@ -147,10 +147,11 @@ def build_run(
 ) -> RunSpec:
     """A run from one seed's offline policy and discriminator (single models) and its BC weights on D_O;
     `options`: the method's own settings (`online_methods`); `estimator`: what the policy acts on, if any."""
-    if estimator is not None and estimator.posterior_spread > 0:
+    act_scale = action_scale(act_of(run.method, cfg.act), cfg.temperature)
+    if estimator is not None and estimator.posterior_spread > 0 and act_scale != 0:
         raise RailError(
-            f"{run.method}: its policy acts on a filter's posterior points (posterior_spread > 0), and an "
-            "online run acts on one estimate per step: deploy a method that acts on the estimate"
+            f"{run.method}: its policy acts with the mean action over a filter's posterior points, and its "
+            f'actions are drawn (scale {act_scale}): give the method ACT = "mean"'
         )
     method = method_module(run.method)
     ctx = Context(
@@ -186,7 +187,7 @@ def build_run(
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
-        act_scale=action_scale(act_of(run.method, cfg.act), cfg.temperature),
+        act_scale=act_scale,
         env_id=run.env_id,
         estimator=estimator,
     )

@@ -101,7 +101,9 @@ class ProcessModelLearner:
 
 def learner(ctx: Context) -> ProcessModelLearner:
     if ctx.estimator is None or ctx.estimator.dynamics is None:
-        raise RailError(f"ccil-kalman-online: {START}'s policy came without a learned filter model")
+        raise RailError(
+            "ccil-kalman-online's learner: the deployed policy came without a learned filter model"
+        )
     rows = ctx.train_rows
     clean = (ctx.data.obs[rows], ctx.data.action[rows], ctx.data.next_obs[rows])
     return ProcessModelLearner(ctx.estimator.dynamics, clean, ctx.options, ctx.seed)
