@@ -4,7 +4,6 @@ method's offline evaluation does, while κ, the records and a learner see the fi
 mean). The frozen baseline of `ccil-kalman-posterior-pair-online` (no `learner`)."""
 
 START = "ccil-kalman-posterior-pair"
-ACT = (
-    "mean"  # [decision] the points' mean action, as offline (drawn actions on points are refused: build_run)
-)
+# [decision] the points' mean action, as offline (drawn actions on points are refused: build_run)
+ACT = "mean"
 DETECT = True
