@@ -37,7 +37,7 @@ tsne:                                    # the paper's t-SNE figure of expert vs
   perplexity: 30.0
   seed: 0
 online:                                  # the paper's online comparison; other settings: params.yaml `online`
-  methods: [rail, rail-noutm, bc-online, frozen, frozen-mean, rail-tempered, frozen-tempered, bi, gail, ccil-kalman-frozen, ccil-kalman-online, ccil-kalman-posterior-pair-frozen, ccil-kalman-posterior-pair-online]   # each from its START method's offline policy of the same seed (rail's unless named)
+  methods: [rail, rail-noutm, bc-online, frozen, frozen-mean, rail-tempered, frozen-tempered, bi, gail, ccil-kalman-frozen, ccil-kalman-online, ccil-kalman-posterior-pair-frozen, ccil-kalman-posterior-pair-online, ccil-kalman-select]   # each from its START method's offline policy of the same seed (rail's unless named)
   # frozen-mean (a control beyond the paper): frozen acting with μ(s), so its Δ frozen is what sampled actions cost
   # rail-tempered / frozen-tempered (beyond the paper): rail / frozen acting with μ(s) + τ·σ(s)·ε (params.yaml online.temperature)
   # ccil-kalman-frozen / -online (issue 15, beyond the paper): ccil-kalman's policy and filter, the filter's process

@@ -4,7 +4,7 @@ A demonstrator (a batch `Policy` of rail.data) plays the same episodes as one se
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -26,6 +26,7 @@ class Estimator(Protocol):
     def step(self, action: np.ndarray, obs: np.ndarray, alive: np.ndarray) -> np.ndarray: ...
 
 
+@runtime_checkable
 class EstimatorSpec(Protocol):
     def start(self) -> Estimator: ...
 

@@ -20,6 +20,7 @@ from rail.models.kalman import (
     KalmanEstimator,
     KalmanSpec,
     LearnedProcess,
+    PosteriorPairs,
     Process,
     Simulator,
     SimulatorProcess,
@@ -521,7 +522,12 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         discriminator_sizes=dataclasses.replace(PaperConfig().discriminator_sizes, expert_episodes=[]),
         online=dataclasses.replace(
             PaperConfig().online,
-            methods=["ccil-kalman-frozen", "ccil-kalman-online", "ccil-kalman-posterior-pair-frozen"],
+            methods=[
+                "ccil-kalman-frozen",
+                "ccil-kalman-online",
+                "ccil-kalman-posterior-pair-frozen",
+                "ccil-kalman-select",
+            ],
             sigmas=[0.2],
             noise_spaces=["raw"],
         ),
@@ -552,6 +558,7 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         "ccil-kalman-frozen": cells["ccil-kalman"].key,
         "ccil-kalman-online": cells["ccil-kalman"].key,
         "ccil-kalman-posterior-pair-frozen": cells["ccil-kalman-posterior-pair"].key,
+        "ccil-kalman-select": cells["ccil-kalman-posterior-pair"].key,
     }
     runs = {c.method: store.load(c)["runs"] for c in paper_cells(paper, params) if c.kind == "online"}
     for seed in ("0", "1"):
@@ -560,6 +567,9 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         assert frozen[0]["return"] == online[0]["return"]  # the same policy and filter until the first update
         on_pairs = runs["ccil-kalman-posterior-pair-frozen"][seed]["episodes"]
         assert [e["updates"] for e in on_pairs] == [0, 0] and on_pairs[0]["return"] != frozen[0]["return"]
+        # the rule choice explores: its first episode acts on the estimate, its second on drawn pairs
+        chosen = runs["ccil-kalman-select"][seed]["episodes"]
+        assert [e["return"] for e in chosen] == [frozen[0]["return"], on_pairs[1]["return"]]
 
 
 # ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------
@@ -732,6 +742,38 @@ def test_the_online_learner_fits_the_filters_model_to_the_runs_next_estimates() 
     assert record["samples"] == 50 and record["gradient_steps"] == 300
     assert record["model_loss_after"] < record["model_loss_before"]
     assert error() < 0.2 * before  # the model now predicts the run's transitions
+
+
+def _episode(learner: Any, shifted: list[bool]) -> bool:
+    """Feed one episode of steps flagged `shifted` to the learner; whether it asked for an update at the end."""
+    from rail.methods.online import Transition
+
+    s, a = np.zeros(4), np.zeros(2)
+    asks = [
+        learner.observe(Transition(s, a, a, 0.0, flag, flag, False, 0.0, s, t == len(shifted) - 1, False))
+        for t, flag in enumerate(shifted)
+    ]
+    assert asks == [False] * (len(shifted) - 1) + [True]
+    return learner.update()["gradient_steps"] == 0
+
+
+def test_the_rule_choice_plays_both_rules_then_the_one_kappa_flags_less() -> None:
+    from rail.methods.online.ccil_kalman_select import RuleChoice, Settings, learner
+
+    pair = KalmanSpec(spring_structure(), tiny_dynamics([0]), posterior_spread=1.0, posterior_pairs=1)
+    choice = RuleChoice(pair, Settings(explore=2).explore)
+    played = []
+    # the estimate's episodes are flagged 1/4 and 3/4 (mean 1/2), the pair's 1/4 and 1/4: the pair wins
+    for flags in ([1, 0, 0, 0], [1, 0, 0, 0], [1, 1, 1, 0], [0, 1, 0, 0], [1, 1, 1, 0], [1, 1, 1, 1]):
+        played.append(choice.rule)
+        filtering = choice.start()
+        assert isinstance(filtering, KalmanEstimator if choice.rule == 0 else PosteriorPairs)
+        assert _episode(choice, [bool(f) for f in flags])  # nothing is trained
+    # explore (0, 1, 0, 1), then the pair, until its flagged episodes lift its mean (9/16) above the estimate's
+    assert played == [0, 1, 0, 1, 1, 1]
+    assert choice.rule == 0
+    with pytest.raises(RailError, match=r"drawn posterior pairs.*a filter without pairs"):
+        learner(type("Ctx", (), {"estimator": dataclasses.replace(pair, posterior_pairs=0)})())  # type: ignore[arg-type]
 
 
 def test_each_online_method_is_compared_with_the_frozen_run_of_its_own_policy() -> None:

@@ -22,6 +22,7 @@ from rail.config import OnlineConfig, Params
 from rail.data.offline import OfflineData, load_offline
 from rail.envs import ObservationNoise, make_env
 from rail.errors import RailError
+from rail.evaluation import EstimatorSpec
 from rail.io import atomic_path
 from rail.methods.density import DensityModel
 from rail.methods.online import (
@@ -177,19 +178,21 @@ def build_run(
         obs_std=density.obs_std,
         combine=cfg.kappa_combine,
     )
+    learner = None if is_frozen(run.method) else method.learner(ctx)
     return RunSpec(
         env=env,
         policy=policy,
         disc=disc,
         scorer=scorer,
         utm=UpdateTimeManager(cfg.n_ds, run.threshold, detect=method.DETECT),
-        learner=None if is_frozen(run.method) else method.learner(ctx),
+        learner=learner,
         episodes=run.episodes,
         seed=cfg.seed,
         action_seed=int(np.random.SeedSequence([cfg.seed, run.seed]).generate_state(1)[0]),
         act_scale=act_scale,
         env_id=run.env_id,
-        estimator=estimator,
+        # a learner that starts each episode's filter itself (it chooses how the policy acts) is the estimator
+        estimator=learner if isinstance(learner, EstimatorSpec) else estimator,
     )
 
 

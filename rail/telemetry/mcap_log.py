@@ -86,7 +86,7 @@ UPDATE_FIELDS: dict[str, dict[str, Any]] = {
         "type": "string",
         "description": "what started it: shift (N_ds shifted steps in a row), schedule (every N_ds steps), "
         "knowledge (BI: enough admitted samples), rollout (GAIL: a full rollout) or episode "
-        "(ccil-kalman-online: each episode's end)",
+        "(ccil-kalman-online, ccil-kalman-select: each episode's end)",
     },
     "samples": _INT | {"description": "rows of D_X the update drew from"},
     "disc_loss_before": _LOSS,

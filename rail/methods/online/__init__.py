@@ -5,6 +5,8 @@ the offline RAIL discriminator; the run loop (`rail.online.run`) scores each sta
 update-time manager's count of shifted steps and records every step. A method module defines
 - `DETECT`: whether κ < κ_TH flags a state as shifted (False: every step counts, so N_ds steps trigger);
 - `learner(ctx: Context) -> Learner`: what learns from the run's own experience; a frozen method has none;
+  a learner that is also an `EstimatorSpec` (it has `start`) starts each episode's filter, so it chooses what
+  the policy acts on (`ccil-kalman-select`);
 - optionally `START`: the offline method whose policy it deploys, with that policy's state estimator if it
   has one (the policy then sees the estimate, and so does the learner); `rail` where absent;
 - optionally `ACT`: how it acts ("sample" | "mean" | "tempered"), where not `online.act` (a method whose
