@@ -56,8 +56,12 @@ class RunResult:
 
 # per-step fields kept in memory for the episode's rerun block
 COLUMNS = ("global_step", "qpos", "true_obs", "observed", "obs", "kappa", "p_expert", "p_supp", "reward", "d")
-# the update fields of a learner with no model of its own (only ccil-kalman-online's filter model learns)
-NO_MODEL_LOSS = {"model_loss_before": float("nan"), "model_loss_after": float("nan")}
+# the losses of what an update did not train (NaN); a learner's record gives those it did
+NO_LOSS = {
+    f"{part}_loss_{when}": float("nan")
+    for part in ("disc", "policy", "model")
+    for when in ("before", "after")
+}
 
 
 def choose_action(
@@ -209,7 +213,7 @@ def run_episodes(spec: RunSpec, recorder: RunRecorder | None, desc: str) -> RunR
                     "episode": e,
                     "step": step,
                     "global_step": global_step,
-                    **NO_MODEL_LOSS,
+                    **NO_LOSS,
                     **learner.update(),
                 }
                 result.update_seconds.append(time.perf_counter() - start)

@@ -89,7 +89,8 @@ class Learner(Protocol):
 
     def update(self) -> dict[str, Any]:
         """One update of the policy (and discriminator) in place; its record (the `/rail/update` fields
-        after `global_step`: trigger, samples, losses before and after, gradient_steps). No wall time."""
+        after `global_step`: trigger, samples, the losses of what it trained before and after, gradient_steps;
+        the run loop fills the others with NaN). No wall time."""
         ...
 
 

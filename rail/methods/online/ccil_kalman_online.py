@@ -85,14 +85,9 @@ class ProcessModelLearner:
             after = float(self._loss(*(x[probe] for x in run)))
         if not np.isfinite(after):
             raise RailError("ccil-kalman-online: the process model's loss became NaN/inf (lower its lr)")
-        nan = float("nan")  # neither the discriminator nor the policy changes
-        return {
+        return {  # neither the discriminator nor the policy changes: their losses stay NaN
             "trigger": "episode",
             "samples": n,
-            "disc_loss_before": nan,
-            "disc_loss_after": nan,
-            "policy_loss_before": nan,
-            "policy_loss_after": nan,
             "model_loss_before": before,
             "model_loss_after": after,
             "gradient_steps": s.steps,

@@ -60,16 +60,11 @@ class RuleChoice:
             self.rule = episodes % len(RULES)
         else:  # the lowest mean shifted fraction; a tie goes to x̂
             self.rule = int(np.argmin([np.mean(s) for s in self.shifted]))
-        nan = float("nan")  # neither the discriminator, the policy nor the filter changes
         record = {
             "trigger": "episode",
             "samples": self.steps,
-            "disc_loss_before": nan,
-            "disc_loss_after": nan,
-            "policy_loss_before": nan,
-            "policy_loss_after": nan,
             "gradient_steps": 0,
-        }
+        }  # nothing trained: no losses
         self.steps = self.flagged = 0
         return record
 
