@@ -1,7 +1,7 @@
 """The Kalman estimator's cost per step (issue 15), against the env's own step.
 
     .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000] [--process simulator]
-        [--posterior-spread 1.5] [--posterior-pairs 1]
+        [--posterior-spread 1.5] [--posterior-pairs 1] [--history 8]
 
 Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
 on them), or with ccil-kalman-sim's (the env's simulator, a forward-difference Jacobian), for one episode (the
@@ -10,7 +10,9 @@ env. With --posterior-spread, also the filter and the policy's action together (
 untrained), acting on x̂, on the posterior's cubature points (`*-posterior` methods: 2d policy evaluations and
 one d × d eigendecomposition more per step) and on m drawn antithetic pairs (`ccil-kalman-posterior-pair`: 2m
 evaluations and the same eigendecomposition); for one episode through the online run's compiled per-step path.
-Prints µs per step and the ratio; one thread, as the grid's workers run.
+With --history K, also a history policy's step (`bc-history`: its window shifted and the policy on K
+observations and K − 1 actions) against the same policy on one observation, with no filter. Prints µs per
+step and the ratio; one thread, as the grid's workers run.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from rail.envs import make_env
 from rail.evaluation import actions_on
 from rail.methods.offline.bc_kalman import Settings
 from rail.models.dynamics import DynamicsModel
+from rail.models.history import HistorySpec
 from rail.models.kalman import (
     KalmanEstimator,
     LearnedProcess,
@@ -75,6 +78,7 @@ def main() -> None:
     parser.add_argument("--process", choices=["learned", "simulator"], default="learned")
     parser.add_argument("--posterior-spread", type=float, default=0.0, help="also time acting on the points")
     parser.add_argument("--posterior-pairs", type=int, default=1, help="drawn pairs per step, with a spread")
+    parser.add_argument("--history", type=int, default=0, help="also time a history policy on K observations")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env = make_env(args.env)
@@ -97,6 +101,8 @@ def main() -> None:
         else:
             model = DynamicsModel(n_models=n, obs_dim=d, act_dim=act, hidden=hidden, seeds=list(range(n)))
             process = LearnedProcess(model, structure.learned)
+        if args.history:
+            time_history(HistorySpec(args.history, act), n, b, d, env_us, args.steps)
         kf = KalmanEstimator(structure, process)
         rng = np.random.default_rng(0)
         obs = rng.normal(size=(n, b, d))
@@ -126,6 +132,21 @@ def main() -> None:
                     f"  filter + policy on {name}: {us / (n * b):.0f} µs per episode-step "
                     f"= {us / (n * b) / env_us:.2f}× env.step"
                 )
+
+
+def time_history(spec: HistorySpec, n: int, b: int, d: int, env_us: float, steps: int) -> None:
+    """A history policy's step (the window shifted, the policy on it) beside the policy on the observation."""
+    obs, acts = np.zeros((n, b, d)), np.zeros((n, b, spec.past_actions))
+    for name, width, estimator in (("one observation", d, None), (f"{spec.window} observations", 0, spec)):
+        act_on = policy_actor(n, b, width or spec.input_dim(d), spec.past_actions)
+        if estimator is None:
+            step = functools.partial(act_on, obs)
+        else:
+            history = estimator.start()
+            history.reset(obs)
+            step = functools.partial(acting_step, act_on, history, acts, obs)
+        us = per_step(step, max(steps // (n * b), 50)) / (n * b)
+        print(f"  policy on {name} ({n} × {b}): {us:.0f} µs per episode-step = {us / env_us:.2f}× env.step")
 
 
 def acting_step(act_on, filtering, actions: np.ndarray, obs: np.ndarray) -> np.ndarray:

@@ -18,8 +18,9 @@ from rail.models.numpy_nets import NumpyPolicy
 
 
 class Estimator(Protocol):
-    """What a policy acts on instead of the noisy observation, batched over (seeds, episodes): a state
-    (N, B, d) per episode, or K equally weighted points (N, B, K, d) whose actions are averaged."""
+    """What a policy acts on instead of the noisy observation, batched over (seeds, episodes): an input
+    (N, B, d′) per episode (a state, or a history policy's window), or K equally weighted states (N, B, K, d)
+    whose actions are averaged."""
 
     def reset(self, obs: np.ndarray) -> np.ndarray: ...
 

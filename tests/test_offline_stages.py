@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,10 @@ from rail.data.rollout import rollout, uniform_policy
 from rail.errors import RailError
 from rail.methods.bc import BCSettings, train_bc
 from rail.models.numpy_nets import NumpyPolicy
+from rail.paths import policy_dir
 from rail.stages.density import run_density
 from rail.stages.discriminator import run_discriminator
+from rail.stages.evaluate import run_evaluate
 from rail.stages.policy import run_policy
 from rail.stages.report import run_report
 from tests.conftest import small_policy
@@ -84,6 +87,16 @@ def test_stages_refuse_missing_and_stale_upstream_outputs(repo: Path) -> None:
         run_discriminator(params, "Hopper-v5", "rail")
     with pytest.raises(RailError, match="stale"):
         run_policy(params, "Hopper-v5", "bc-expert")
+
+
+def test_a_history_policy_is_evaluated_on_its_windows_and_refused_without_them(repo: Path) -> None:
+    params = replace(tiny_params(), evaluate=EvaluateConfig(sigmas=[0.1], noise_spaces=["raw"], episodes=1))
+    run_density(params, "Hopper-v5")
+    run_policy(params, "Hopper-v5", "bc-history")
+    assert "evaluate Hopper-v5 bc-history" in run_evaluate(params, "Hopper-v5", "bc-history")
+    (policy_dir("Hopper-v5", "bc-history") / "estimator.pt").unlink()  # the window's spec is gone
+    with pytest.raises(RailError, match=r"model\.pt: field 'obs_dim' is 109, .* give 11"):
+        run_evaluate(params, "Hopper-v5", "bc-history")
 
 
 def test_missing_demos_point_to_the_demos_stage(tmp_path: Path) -> None:

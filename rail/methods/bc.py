@@ -6,6 +6,7 @@ Every model of the stack draws its own minibatch indices; with `sample`, indices
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,9 +56,11 @@ def train_bc(
     settings: BCSettings,
     seed: int,
     desc: str,
+    inputs: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> list[dict[str, float]]:
     """Train every model of `policy` on (obs, action) rows; `weights` (N, M) per seed (an ensemble's members
-    share their seed's), or None for plain BC."""
+    share their seed's), or None for plain BC. `inputs` maps a minibatch's row indices to the policy's inputs
+    when these are drawn afresh each step (a history policy's noisy windows); by default they are obs[idx]."""
     n = policy.net.n_models
     if weights is not None and policy.members > 1:
         weights = np.repeat(weights, policy.members, axis=0)
@@ -65,6 +68,7 @@ def train_bc(
         raise ValueError(f"weights must be ({n}, {len(obs)}), got {weights.shape}")
     generator = torch.Generator().manual_seed(seed)
     obs_t, act_t = torch.as_tensor(obs), torch.as_tensor(action)
+    inputs = inputs or obs_t.__getitem__
     w_t = torch.as_tensor(np.ascontiguousarray(weights, np.float32)) if weights is not None else None
     sample = IndexSampler(n, len(obs), weights if settings.weighting == "sample" else None, generator)
     optimiser = torch.optim.Adam(policy.parameters(), lr=settings.lr, fused=True)
@@ -74,7 +78,7 @@ def train_bc(
     for step in tqdm(range(1, settings.steps + 1), desc=desc, unit="step", leave=False, mininterval=2.0):
         idx = sample(settings.batch_size)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.precision == "bfloat16"):
-            nll = -policy.log_prob(obs_t[idx], act_t[idx])
+            nll = -policy.log_prob(inputs(idx), act_t[idx])
         w = w_t[rows, idx] if w_t is not None and settings.weighting != "sample" else None
         loss = weighted_nll(nll, w, settings.weighting)
         optimiser.zero_grad(set_to_none=True)

@@ -31,8 +31,6 @@ from rail.models.dynamics import EPS, DynamicsModel, select_dynamics
 from rail.models.kernels import PAIR_JITTER, ekf_row_step, posterior_pairs_row, relu_mlp_jacobian_row
 from rail.models.nets import read_model, save_model, write_payload
 
-ESTIMATOR_FILE = "estimator.pt"  # beside a policy's model.pt: the policy acts on this estimator's estimates
-
 
 class Process(abc.ABC):
     """The process model: Δ̂ of the learned dims and its Jacobian in x."""

@@ -16,7 +16,7 @@ from rail.methods.density import DensityModel
 from rail.methods.losses import bc_weights
 from rail.methods.offline import TrainingSet, fit, method_settings, needs_discriminator, needs_dynamics
 from rail.models.dynamics import DynamicsModel, load_dynamics, settings_key
-from rail.models.kalman import ESTIMATOR_FILE, save_kalman
+from rail.models.estimators import ESTIMATOR_FILE, save_estimator
 from rail.models.nets import save_model
 from rail.paths import demos_dir, density_dir, discriminator_dir, dynamics_dir, policy_dir
 from rail.telemetry.tables import write_tsv
@@ -100,7 +100,7 @@ def run_policy(params: Params, env_id: str, method: str) -> str:
         extra = {"method": method, "weighting": fitted.weighting or cfg.weighting, "fingerprint": fingerprint}
         save_model(work / "model.pt", fitted.policy, extra)
         if fitted.estimator is not None:
-            save_kalman(work / ESTIMATOR_FILE, fitted.estimator)
+            save_estimator(work / ESTIMATOR_FILE, fitted.estimator)
         write_tsv(work / "log.tsv", fitted.log)
         summary = {
             "env_id": env_id,
