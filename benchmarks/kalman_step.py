@@ -137,12 +137,11 @@ def main() -> None:
 def time_history(spec: HistorySpec, n: int, b: int, d: int, env_us: float, steps: int) -> None:
     """A history policy's step (the window shifted, the policy on it) beside the policy on the observation."""
     obs, acts = np.zeros((n, b, d)), np.zeros((n, b, spec.past_actions))
-    for name, width, estimator in (("one observation", d, None), (f"{spec.window} observations", 0, spec)):
-        act_on = policy_actor(n, b, width or spec.input_dim(d), spec.past_actions)
-        if estimator is None:
-            step = functools.partial(act_on, obs)
-        else:
-            history = estimator.start()
+    for name, windowed in (("one observation", False), (f"{spec.window} observations", True)):
+        act_on = policy_actor(n, b, spec.input_dim(d) if windowed else d, spec.past_actions)
+        step = functools.partial(act_on, obs)
+        if windowed:
+            history = spec.start()
             history.reset(obs)
             step = functools.partial(acting_step, act_on, history, acts, obs)
         us = per_step(step, max(steps // (n * b), 50)) / (n * b)
