@@ -8,9 +8,13 @@ import numpy as np
 import pytest
 import torch
 
+from rail.config import PolicyConfig
 from rail.errors import RailError
 from rail.evaluation import evaluate_policy
+from rail.methods.offline import fit, method_settings
+from rail.models.estimators import check_policy_input, load_estimator, save_estimator
 from rail.models.history import History, HistorySpec, NoisyWindows, window_rows
+from tests.test_dynamics import synthetic, training_set
 
 
 def test_windows_stay_in_their_episode_and_repeat_its_first_observation() -> None:
@@ -56,10 +60,6 @@ def test_each_window_has_one_noise_level_drawn_up_to_sigma_max() -> None:
 
 
 def test_bc_history_trains_on_windows_and_plays_the_evaluation(tmp_path: Path) -> None:
-    from rail.config import PolicyConfig
-    from rail.methods.offline import fit, method_settings
-    from rail.models.estimators import check_policy_input, load_estimator, save_estimator
-    from tests.test_dynamics import synthetic, training_set
 
     data = synthetic(obs_dim=11, act_dim=3)  # Hopper's dims
     train = training_set(data, holdout=data.episode == 0)
@@ -95,9 +95,6 @@ def test_history_estimator_keeps_ended_episodes_windows_shape() -> None:
 
 
 def test_a_window_of_one_without_noise_is_bc_expert_to_the_bit() -> None:
-    from rail.config import PolicyConfig
-    from rail.methods.offline import fit, method_settings
-    from tests.test_dynamics import synthetic, training_set
 
     data = synthetic(obs_dim=11, act_dim=3)
     train = training_set(data, holdout=data.episode == 0)

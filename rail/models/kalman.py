@@ -400,6 +400,9 @@ class KalmanSpec:
     posterior_spread: float = 0.0  # > 0: the policy acts on points of its posterior, widened by this factor
     posterior_pairs: int = 0  # with a spread: 0 acts on the cubature points, m > 0 on m drawn pairs per step
 
+    def input_dim(self, obs_dim: int) -> int:
+        return obs_dim  # the policy acts on estimates of the state
+
     def start(self) -> KalmanEstimator | PosteriorPoints | PosteriorPairs:
         learned = self.structure.learned
         process = (
