@@ -10,7 +10,6 @@ import pytest
 
 from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Params, PolicyConfig, ZooConfig
 from rail.errors import RailError
-from rail.grid import store as store_module
 from rail.grid.executor import LocalExecutor
 from rail.grid.report import FarCell, Grid, data_section, far_lines, write_paper_report
 from rail.grid.run import estimate_seconds, plan, plan_text, run_grid
@@ -322,7 +321,7 @@ def test_cells_far_from_the_paper_are_listed_per_env_with_each_methods_sigmas_to
 
 
 def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the_rebuild(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
 ) -> None:
     params = tiny_params()
     spec = data_spec(params, "Hopper-v5")
@@ -332,12 +331,11 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
         tier = {"transitions": 100, "d4rl_score": score, "episodes": 1}
         return {"tiers": {"expert": tier}, "roles": {"expert": "tqc"}, "gmm": {"expert": 2, "supp": 2}}
 
-    store.save_data(spec, summary(90.0))
-    monkeypatch.setattr(store_module, "cpu_name", lambda: "Other CPU")
-    store.save_data(spec, summary(90.0))  # the same build again: nothing to add
+    store.save_data(spec, summary(90.0), "One CPU")
+    store.save_data(spec, summary(90.0), "Other CPU")  # the same build again: nothing to add
     assert "rebuilds" not in store.data_record(spec)
-    store.save_data(spec, summary(88.0))
-    store.save_data(spec, summary(88.0))
+    store.save_data(spec, summary(88.0), "Other CPU")
+    store.save_data(spec, summary(88.0), "Other CPU")
     record = store.data_record(spec)
     assert store.load_data(spec) == summary(90.0)
     assert record["rebuilds"] == [{"cpu": "Other CPU", "summary": summary(88.0)}]
@@ -345,3 +343,37 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
     text = data_section(Grid(tiny_paper(tmp_path), params, store))
     assert "| Hopper-v5 | expert tqc | expert 100 (90) | 2 / 2 |" in text
     assert "- Hopper-v5, on Other CPU: expert 100 (88)" in text
+
+
+def test_differences_between_cells_of_two_cpus_are_marked_and_the_builds_listed(tmp_path: Path) -> None:
+    from rail.grid.report import ablation_section, offline_section
+    from rail.grid.spec import offline_cell
+
+    params = dataclasses.replace(tiny_params(), evaluate=EvaluateConfig(episodes=2, sigmas=[0.0]))
+    paper = dataclasses.replace(
+        tiny_paper(tmp_path), methods=["bc-expert", "ccil", "dwbc"], ablations={"ccil": ["bc-expert", "dwbc"]}
+    )
+    store, data = ResultStore(tmp_path), data_spec(params, "Hopper-v5")
+    built_on = {"bc-expert": ["Intel", "Intel"], "ccil": ["AMD", "AMD"], "dwbc": ["Intel", "Intel @ 2.00GHz"]}
+    for method, level in (("bc-expert", 50.0), ("ccil", 80.0), ("dwbc", 60.0)):
+        for block, cpu in zip(paper.blocks("Hopper-v5", method), built_on[method], strict=True):
+            scores = [[level + s, level + s + 1.0] for s in block]  # D4RL scores, per seed and episode
+            evaluation = {"raw": {"sigma=0.0": {"scores": scores}}}
+            store.save(offline_cell(params, data, method, block), {"evaluation": evaluation}, cpu)
+    grid = Grid(paper, params, store)
+    assert grid.builds(data, "dwbc") == dict.fromkeys([0, 1, 2, 3], "Intel")  # one model, whatever its clock
+
+    metrics: dict = {}
+    text = offline_section(grid, "raw", metrics)
+    rows = text.split("Seed-paired difference to")[1].splitlines()
+    delta = next(line for line in rows if line.startswith("| Hopper-v5 |"))
+    assert delta.startswith("| Hopper-v5 | 0 | +30.0 [+30.0, +30.0]*† | +10.0 [+10.0, +10.0]* |")
+    assert "**82.0 [81.0, 83.0]**†" in text  # the best row's lead rests on differences across builds
+    entry = metrics["Hopper-v5"]
+    assert entry["ccil"]["sigma=0.0"]["delta_to_bc-expert_across_builds"] is True
+    assert entry["dwbc"]["sigma=0.0"]["delta_to_bc-expert_across_builds"] is False
+    ablation = next(
+        line for line in ablation_section(grid, "raw").splitlines() if line.startswith("| Hopper")
+    )
+    assert ablation == "| Hopper-v5 | 0 | +30.0 [+30.0, +30.0]*† | +20.0 [+20.0, +20.0]*† |"
+    assert "- Hopper-v5: Intel: bc-expert, dwbc; AMD: ccil" in data_section(grid)

@@ -671,6 +671,23 @@ def test_ccil_kalman_ensemble_trains_members_per_seed_on_ccils_rows_with_ccil_ka
     assert returns.shape == (2, 2)  # one return per seed and episode, not per member
 
 
+def test_ccil_kalman_ensemble_posterior_is_the_ensembles_policy_on_ccil_kalman_posteriors_rule() -> None:
+    from rail.models.kalman import PosteriorPoints
+
+    ensemble, _, _ = fit_ccil_kalman("ccil-kalman-ensemble", members=2)
+    fitted, _, _ = fit_ccil_kalman("ccil-kalman-ensemble-posterior", members=2)
+    for name, value in ensemble.policy.state_dict().items():
+        torch.testing.assert_close(fitted.policy.state_dict()[name], value, rtol=0, atol=0)
+    base, _, _ = fit_ccil_kalman("ccil-kalman")  # the filter is ccil-kalman's (16×), not the ensemble's (32×)
+    np.testing.assert_array_equal(fitted.estimator.structure.q_learned, base.estimator.structure.q_learned)
+    assert fitted.estimator.q_scale == base.estimator.q_scale == 16.0 and ensemble.estimator.q_scale == 32.0
+    assert fitted.estimator.posterior_spread == 1.5 and fitted.estimator.posterior_pairs == 0
+    assert isinstance(fitted.estimator.start(), PosteriorPoints)
+    kw = dict(sigma=0.1, space="raw", obs_std=np.ones(11), episodes=2, seed=0)
+    returns = evaluate_policy(fitted.policy, "Hopper-v5", estimator=fitted.estimator, **kw)
+    assert returns.shape == (2, 2) and np.isfinite(returns).all()  # per seed, not per member
+
+
 # ---- online: each seed's estimator, and ccil-kalman-online's process model learning from the run --------
 
 

@@ -3,6 +3,8 @@
 Every number is a D4RL score; a seed's score is the mean over its evaluation episodes. Cells show the mean
 over seeds with a 95% bootstrap CI; a cell is bold only when its seed-paired difference to every other
 method in the row has a CI above 0. Missing cells print "—"; cells with fewer seeds than the grid's say so.
+A difference between cells computed on two CPUs (two builds of the data sets and two sets of floats) is marked
+†: its CI covers the seeds' spread, not the builds'.
 """
 
 from __future__ import annotations
@@ -40,8 +42,15 @@ from rail.telemetry.plots import save_figure
 from rail.telemetry.tables import markdown_table
 
 FAR_FROM_PAPER = 15.0  # points; such cells get a line under their table
+BUILD_CAVEAT = (
+    "the two cells were computed on different CPUs, so on other builds of the data sets and other floats, and "
+    "the difference carries that slack beyond its CI (the same method moved by up to 17 points between two "
+    'builds on Hopper: docs/kalman.md, "Hopper\'s Kalman rows on one build")'
+)
 
 Scores = dict[int, float]  # seed -> score
+Builds = dict[int, str]  # seed -> the CPU that computed its cell
+CROSS_BUILD = "†"
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,15 @@ class Grid:
                     out.setdefault(space, {}).setdefault(float(key.split("=")[1]), {}).update(
                         zip(block, per_seed.tolist(), strict=True)
                     )
+        return out
+
+    def builds(self, data: DataSpec, method: str) -> Builds:
+        """seed -> the CPU that computed its stored offline cell, where the cell recorded one."""
+        out: Builds = {}
+        for block in self.paper.blocks(data.env_id, method):
+            cpu = self.store.cpu(offline_cell(self.params, data, method, block))
+            if cpu is not None:
+                out |= dict.fromkeys(block, cpu.split(" @ ")[0])  # one model, whatever its clock
         return out
 
     def demonstrator(self, data: DataSpec) -> dict[str, dict[float, Scores]]:
@@ -174,19 +192,27 @@ def best_method(row: dict[str, Scores]) -> str | None:
     return next(iter(best), None)
 
 
-def _diff_text(diff: stats.Interval | None, signed: bool = False) -> str:
-    """A paired difference as `mean [low, high]`, * where its CI excludes 0; — where there is none."""
-    return "—" if diff is None else diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "")
+def cross_build(a: Builds, b: Builds) -> bool:
+    """Whether some seed's two cells were computed on different CPUs (seeds without a record say nothing)."""
+    return any(a[s] != b[s] for s in set(a) & set(b))
 
 
-def _cell_text(scores: Scores | None, n_seeds: int, bold: bool) -> str:
+def _diff_text(diff: stats.Interval | None, signed: bool = False, builds: bool = False) -> str:
+    """A paired difference as `mean [low, high]`, * where its CI excludes 0, † where its two cells are of two
+    builds (`builds`); — where there is none."""
+    if diff is None:
+        return "—"
+    return diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "") + (CROSS_BUILD if builds else "")
+
+
+def _cell_text(scores: Scores | None, n_seeds: int, bold: bool, builds: bool = False) -> str:
     if not scores:
         return "—"
     ci = stats.mean_ci(_values(scores))
     text = f"{ci.mean:.1f} [{ci.low:.1f}, {ci.high:.1f}]"
     if len(scores) < n_seeds:
         text += f" ({len(scores)} seeds)"
-    return f"**{text}**" if bold else text
+    return f"**{text}**" + (CROSS_BUILD if builds else "") if bold else text
 
 
 def _interval_json(ci: stats.Interval | None) -> dict[str, float] | None:
@@ -203,6 +229,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
     for env_id in paper.envs:
         data = data_spec(grid.params, env_id)
         by_env[env_id] = {m: grid.scores(data, m).get(space, {}) for m in methods}
+        builds = {m: grid.builds(data, m) for m in methods}
         expert = grid.demonstrator(data).get(space, {})
         by_method = metrics.setdefault(env_id, {})
         sigmas = sorted({s for per in by_env[env_id].values() for s in per}) or list(
@@ -211,6 +238,9 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         for sigma in sigmas:
             row = {m: by_env[env_id][m].get(sigma, {}) for m in methods}
             top, reported = best_method(row), _paper_numbers(env_id, sigma)
+            top_mixed = top is not None and any(
+                cross_build(builds[top], builds[m]) for m in methods if row[m]
+            )
             if expert.get(sigma):
                 ci = stats.mean_ci(_values(expert[sigma]))
                 by_method.setdefault("demonstrator", {})[f"sigma={sigma}"] = {"score": _interval_json(ci)}
@@ -221,17 +251,21 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                 [
                     env_id,
                     f"{sigma:g}",
-                    *(_cell_text(row[m], n, m == top) for m in methods),
+                    *(_cell_text(row[m], n, m == top, top_mixed) for m in methods),
                     _cell_text(expert.get(sigma), 0, False),
                     *(f"{reported[c]:.1f}" if c in reported else "—" for c in paper_cols),
                 ]
             )
             diffs = {m: _paired(row[m], row[ref]) for m in methods if m != ref}
-            delta_rows.append([env_id, f"{sigma:g}", *(_diff_text(d, signed=True) for d in diffs.values())])
+            mixed = {m: d is not None and cross_build(builds[m], builds[ref]) for m, d in diffs.items()}
+            delta_rows.append(
+                [env_id, f"{sigma:g}", *(_diff_text(d, True, mixed[m]) for m, d in diffs.items())]
+            )
             for m in methods:
                 entry = by_method.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
                 if m in diffs:
                     entry[f"delta_to_{ref}"] = _interval_json(diffs[m])
+                    entry[f"delta_to_{ref}_across_builds"] = mixed[m]
                 if row[m]:
                     ci = stats.mean_ci(_values(row[m]))
                     entry |= {"score": _interval_json(ci), "per_seed": row[m], "best": m == top}
@@ -240,7 +274,8 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
                         far.append(FarCell(env_id, m, sigma, ci.mean, reported[col]))
     text = (
         f"D4RL score, `{space}` observation noise: mean over seeds [95% bootstrap CI]; bold = best with every "
-        f"seed-paired difference's CI above 0 (only in a row where every method has a result). Demonstrator: "
+        f"seed-paired difference's CI above 0 (only in a row where every method has a result), {CROSS_BUILD} = "
+        "some of those differences are to cells of another build (the data section lists them). Demonstrator: "
         f"the agent that recorded D_E, on the same episodes and noise draws (its CI over its "
         f"{grid.params.evaluate.episodes} episodes). Paper: mean of 10 runs.\n\n"
         + markdown_table(header, rows)
@@ -260,7 +295,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
         )
     text += (
         f"\nSeed-paired difference to {ref} [95% CI]; * = the CI excludes 0 (a real difference), "
-        "no * = not distinguishable from noise at these seeds:\n\n"
+        f"no * = not distinguishable from noise at these seeds; {CROSS_BUILD} = {BUILD_CAVEAT}:\n\n"
         + markdown_table(["env", "σ", *(m for m in methods if m != ref)], delta_rows)
     )
     return text + aggregate_section(methods, ref, by_env, metrics)
@@ -276,15 +311,18 @@ def ablation_section(grid: Grid, space: str) -> str:
             data = data_spec(grid.params, env_id)
             mine = grid.scores(data, method).get(space, {})
             theirs = {v: grid.scores(data, v).get(space, {}) for v in variants}
+            mixed = {v: cross_build(grid.builds(data, method), grid.builds(data, v)) for v in variants}
             for sigma, scores in sorted(mine.items()):
-                diffs = (_paired(scores, theirs[v].get(sigma, {})) for v in variants)
-                rows.append([env_id, f"{sigma:g}", *(_diff_text(d, signed=True) for d in diffs)])
+                diffs = {v: _paired(scores, theirs[v].get(sigma, {})) for v in variants}
+                rows.append(
+                    [env_id, f"{sigma:g}", *(_diff_text(d, True, mixed[v]) for v, d in diffs.items())]
+                )
         header = ["env", "σ", *(f"{method} − {v}" for v in variants)]
         parts.append(markdown_table(header, rows) if rows else f"{method}: no result yet.\n")
     return (
         "Seed-paired difference [95% CI] of a method to each variant it is set against in `paper.yaml` "
-        "`ablations` (each lacks or replaces a piece of it); * = the CI excludes 0. Only envs where the method "
-        "has results."
+        f"`ablations` (each lacks or replaces a piece of it); * = the CI excludes 0; {CROSS_BUILD} = {BUILD_CAVEAT}. "
+        "Only envs where the method has results."
         "\n\n" + "\n".join(parts)
     )
 
@@ -424,11 +462,32 @@ def data_section(grid: Grid) -> str:
     if rebuilt:
         text += (
             '\nRebuilt from the same settings on another CPU, whose floats give other episodes (README, "What '
-            "reproduces\"); the cells computed there (costs.jsonl names each task's CPU) rest on that build:\n\n"
-            + "\n".join(rebuilt)
-            + "\n"
+            'reproduces"); the cells computed there rest on that build:\n\n' + "\n".join(rebuilt) + "\n"
+        )
+    lines = [found for env_id in grid.paper.envs if (found := builds_line(grid, env_id))]
+    if len({cpu for _, cpus in lines for cpu in cpus}) > 1:
+        text += (
+            f"\nThe CPU that computed each method's offline cells (a difference between two builds is marked "
+            f"{CROSS_BUILD} in the tables):\n\n" + "\n".join(line for line, _ in lines) + "\n"
         )
     return text
+
+
+def builds_line(grid: Grid, env_id: str) -> tuple[str, set[str]] | None:
+    """`- env: CPU: methods; ...` over the env's stored offline cells (a method split across CPUs is named
+    under each, with its seeds there), and the CPUs named; None if no cell recorded its CPU."""
+    data, by_cpu = data_spec(grid.params, env_id), {}
+    for method in grid.paper.methods:
+        builds = grid.builds(data, method)
+        for cpu in sorted(set(builds.values())):
+            seeds = [s for s, c in sorted(builds.items()) if c == cpu]
+            split = len(set(builds.values())) > 1
+            by_cpu.setdefault(cpu, []).append(
+                f"{method} (seeds {', '.join(map(str, seeds))})" if split else method
+            )
+    if not by_cpu:
+        return None
+    return f"- {env_id}: " + "; ".join(f"{cpu}: {', '.join(ms)}" for cpu, ms in by_cpu.items()), set(by_cpu)
 
 
 def _tiers_text(summary: dict[str, Any]) -> str:

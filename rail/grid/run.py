@@ -181,11 +181,11 @@ def run_grid(
         done[task.key] = future
         hit = output.timing.get("cached", False)
         if not hit:  # a cache hit's seconds say nothing about the task's cost
-            store.record_cost(task, timed.seconds, executor.name, output.timing, timed.node)
+            store.record_cost(task, timed.seconds, executor.name, output.timing, timed.node, timed.cpu)
         if task.name == "prepare":
-            store.save_data(task.data, output.stored)
+            store.save_data(task.data, output.stored, timed.cpu)
         elif task.cell is not None and not store.has(task.cell):
-            line += f" -> {store.save(task.cell, output.stored)}"
+            line += f" -> {store.save(task.cell, output.stored, timed.cpu)}"
         took = "from this node's cache" if hit else f"{timed.seconds:.0f} s"
         log(f"{line} ({took})")
     if failures:

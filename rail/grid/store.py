@@ -1,7 +1,8 @@
 """The grid's results on disk: one JSON file per cell, keyed by its resolved configuration, meant for git.
 
-`results/paper/<kind>/<env>/<method>/<key>.json` holds the cell's whole configuration and its result, and
-nothing that depends on the machine (no wall time); the same cell gives the same bytes on one machine.
+`results/paper/<kind>/<env>/<method>/<key>.json` holds the cell's whole configuration, its result and the CPU
+that computed it (its build: another CPU rebuilds the data sets with other floats, so other episodes), and no
+wall time; the same cell gives the same bytes on one machine.
 Measured task costs, which do depend on the machine, go to `costs.jsonl` beside them, one line per task.
 """
 
@@ -40,16 +41,23 @@ class ResultStore:
         path = self.path(cell)
         return json.loads(path.read_text())["result"] if path.exists() else None
 
-    def save(self, cell: Cell, result: dict[str, Any]) -> Path:
+    def cpu(self, cell: Cell) -> str | None:
+        """The CPU that computed a stored cell; None where it was not recorded."""
+        path = self.path(cell)
+        return json.loads(path.read_text()).get("cpu") if path.exists() else None
+
+    def save(self, cell: Cell, result: dict[str, Any], cpu: str) -> Path:
         path = self.path(cell)
         with atomic_path(path) as tmp:
-            tmp.write_text(json.dumps({"config": cell.config(), "result": result}, indent=1) + "\n")
+            tmp.write_text(
+                json.dumps({"config": cell.config(), "cpu": cpu, "result": result}, indent=1) + "\n"
+            )
         return path
 
     def data_path(self, spec: DataSpec) -> Path:
         return self.root / "data" / spec.env_id / f"{spec.key}.json"
 
-    def save_data(self, spec: DataSpec, summary: dict[str, Any]) -> None:
+    def save_data(self, spec: DataSpec, summary: dict[str, Any], cpu: str) -> None:
         """What a data set turned out to be (tiers' sizes and returns, GMM sizes), for the report. A node that
         rebuilds it from the same configuration on another CPU gets other floats, so other episodes: the first
         build's summary stays (the cells computed before rest on it) and each other one is added under
@@ -61,7 +69,7 @@ class ResultStore:
             record = json.loads(path.read_text())
             if summary in [record["summary"], *(r["summary"] for r in record.get("rebuilds", []))]:
                 return
-            record.setdefault("rebuilds", []).append({"cpu": cpu_name(), "summary": summary})
+            record.setdefault("rebuilds", []).append({"cpu": cpu, "summary": summary})
         with atomic_path(path) as tmp:
             tmp.write_text(json.dumps(record, indent=1) + "\n")
 
@@ -79,7 +87,7 @@ class ResultStore:
         return self.root / "costs.jsonl"
 
     def record_cost(
-        self, task: Any, seconds: float, executor: str, timing: dict[str, Any], node: str = ""
+        self, task: Any, seconds: float, executor: str, timing: dict[str, Any], node: str, cpu: str
     ) -> None:
         """One line per finished task: what it was, its wall time (and parts of it), where it ran."""
         self.root.mkdir(parents=True, exist_ok=True)
@@ -94,7 +102,7 @@ class ResultStore:
             **timing,
             "executor": executor,
             "node": node,
-            "cpu": cpu_name(),
+            "cpu": cpu,
         }
         with self.costs_path.open("a") as fh:
             fh.write(json.dumps(row) + "\n")

@@ -23,6 +23,7 @@ from threadpoolctl import threadpool_limits
 from rail.data.offline import load_offline
 from rail.errors import RailError
 from rail.evaluation import evaluate_protocol
+from rail.grid.store import cpu_name
 from rail.io import atomic_dir
 from rail.methods.density import DensityModel, build_density
 from rail.methods.discriminator import fit_discriminator
@@ -51,11 +52,13 @@ class Output:
 
 @dataclass(frozen=True)
 class Timed:
-    """A task's Output, its wall time and the Ray node that ran it ("" in-process); or why it failed."""
+    """A task's Output, its wall time, the Ray node that ran it ("" in-process) and that node's CPU; or why it
+    failed."""
 
     value: Output | None
     seconds: float
     node: str = ""
+    cpu: str = ""
     error: str = ""  # the task's exception, or the failed task it needed: its dependants do not run
 
 
@@ -84,8 +87,8 @@ def timed(root: str, threads: int, fn: Callable[..., T], *args: Any) -> Timed:
             value = fn(*args)
     except Exception as exc:
         message = str(exc) if isinstance(exc, RailError) else f"{type(exc).__name__}: {exc}"
-        return Timed(None, time.monotonic() - start, _ray_node(), message)
-    return Timed(value, time.monotonic() - start, _ray_node())
+        return Timed(None, time.monotonic() - start, _ray_node(), cpu_name(), error=message)
+    return Timed(value, time.monotonic() - start, _ray_node(), cpu_name())
 
 
 def _ray_node() -> str:

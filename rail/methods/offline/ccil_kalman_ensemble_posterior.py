@@ -1,0 +1,47 @@
+"""ccil-kalman-ensemble's policies acting by ccil-kalman-posterior's rule (issue 15, beyond the paper): every
+seed's action is the mean over its `members` CCIL policies and over the filter's cubature points.
+
+The two gains are of different kinds: the ensemble averages out how one clone errs off the demonstrations (on
+one build it is the strongest row acting on x̂: 110.0 / 100.4 / 84.4 / 56.6 at `raw` σ = 0 / 0.05 / 0.1 /
+0.2), and the posterior average how the filter's estimate errs (ccil-kalman 80.3 / 48.3 → 91.4 / 68.0 at σ =
+0.1 / 0.2 with the same policies). Nothing was tuned for the pair of them: the filter, its process noise and
+the spread are ccil-kalman-posterior's, so a seed-paired difference to it is the ensemble's effect alone, and
+to ccil-kalman-ensemble the rule's and the filter's. Cost per step: members × 2d policy evaluations (110 on
+Hopper), offline only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from rail.config import PolicyConfig, _check
+from rail.methods.offline import Fitted, TrainingSet, bc_kalman, bc_kalman_posterior, ccil, ccil_kalman
+
+DISCRIMINATOR = None
+
+
+@dataclass(frozen=True)
+class Settings:
+    ccil: ccil.Settings = field(default_factory=ccil.Settings)  # the labels and their dynamics model
+    # [decision] ccil-kalman's filter (16× process noise), not the ensemble's 32×: the spread below was chosen
+    # with it, and a posterior twice as wide would move the rule off that choice
+    kalman: bc_kalman.Settings = field(default_factory=bc_kalman.Settings)
+    members: int = 5  # [decision] as ccil-kalman-ensemble's
+    posterior_spread: float = 1.5  # [decision] as ccil-kalman-posterior's, chosen there (docs/kalman.md)
+
+    def __post_init__(self) -> None:
+        _check(self.members >= 1, "members", "must be >= 1")
+        _check(self.posterior_spread > 0, "posterior_spread", "must be > 0")
+
+
+# the grid's hooks: CCIL's dynamics model and the filter's process model, as ccil-kalman's (shared with it)
+dynamics_settings = ccil_kalman.dynamics_settings
+filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
+
+
+def fit(
+    train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
+) -> Fitted:
+    fitted = ccil.clone_on_labels(train, cfg, options.ccil, seeds=seeds, desc=desc, members=options.members)
+    fitted = bc_kalman.with_estimator(fitted, train, options.kalman, seeds=seeds, desc=desc)
+    return bc_kalman_posterior.on_posterior(fitted, options.posterior_spread)
