@@ -377,3 +377,29 @@ def test_differences_between_cells_of_two_cpus_are_marked_and_the_builds_listed(
     )
     assert ablation == "| Hopper-v5 | 0 | +30.0 [+30.0, +30.0]*† | +20.0 [+20.0, +20.0]*† |"
     assert "- Hopper-v5: Intel: bc-expert, dwbc; AMD: ccil" in data_section(grid)
+
+
+def test_online_differences_across_two_cpus_are_marked_in_the_verdict_pairwise_and_frozen_columns() -> None:
+    from rail.grid.report import OnlineCell, pairwise_line, verdict_line
+
+    score = {
+        m: {s: base + s for s in range(4)} for m, base in (("rail", 60.0), ("frozen", 50.0), ("bi", 59.0))
+    }
+    score["bi"][0] += 0.5  # not a constant difference: its CI has width
+    builds = {"rail": dict.fromkeys(range(4), "AMD"), "frozen": dict.fromkeys(range(4), "AMD")}
+    builds["bi"] = {0: "AMD", 1: "AMD", 2: "Intel", 3: "Intel"}  # one block on each CPU
+    verdict = verdict_line("Hopper-v5, σ = 0.1", score, builds=builds)
+    assert verdict is not None and "beats frozen +10.0 [+10.0, +10.0], bi +0.9 [" in verdict
+    assert verdict.endswith("]†")  # rail − bi crosses builds, rail − frozen does not
+    line = pairwise_line("Hopper-v5, σ = 0.1", score, builds)
+    assert "rail > frozen (10.0);" not in line and "rail > frozen (10.0)," in line
+    assert "rail > bi (0.9)†" in line and "bi > frozen (9.1)†" in line
+    episodes = [{"score": 1.0, "updates": 0, "gradient_steps": 0, "shifted_fraction": 0.0, "steps": 5}]
+    runs = dict.fromkeys(range(4), episodes)
+    mixed = OnlineCell.of(runs, score["bi"], builds["bi"], (score["frozen"], builds["frozen"]))
+    same = OnlineCell.of(runs, score["rail"], builds["rail"], (score["frozen"], builds["frozen"]))
+    assert mixed.cells(4, None)[1].endswith("†") and not same.cells(4, None)[1].endswith("†")
+    assert (
+        mixed.metrics()["delta_to_frozen_across_builds"]
+        and not same.metrics()["delta_to_frozen_across_builds"]
+    )

@@ -22,6 +22,7 @@ from matplotlib.ticker import EngFormatter, MaxNLocator
 from rail import stats
 from rail.config import Params
 from rail.grid.spec import (
+    Cell,
     DataSpec,
     PaperConfig,
     coverage_data,
@@ -76,12 +77,8 @@ class Grid:
 
     def builds(self, data: DataSpec, method: str) -> Builds:
         """seed -> the CPU that computed its stored offline cell, where the cell recorded one."""
-        out: Builds = {}
-        for block in self.paper.blocks(data.env_id, method):
-            cpu = self.store.cpu(offline_cell(self.params, data, method, block))
-            if cpu is not None:
-                out |= dict.fromkeys(block, cpu.split(" @ ")[0])  # one model, whatever its clock
-        return out
+        blocks = self.paper.blocks(data.env_id, method)
+        return cell_builds(self.store, [offline_cell(self.params, data, method, b) for b in blocks])
 
     def demonstrator(self, data: DataSpec) -> dict[str, dict[float, Scores]]:
         """space -> σ -> episode -> score of the agent that recorded D_E (one agent: its episodes are the
@@ -97,6 +94,22 @@ class Grid:
             }
             for space, by_sigma in result["evaluation"].items()
         }
+
+
+def cell_builds(store: ResultStore, cells: list[Cell]) -> Builds:
+    """seed -> the CPU that computed its stored cell, over cells of disjoint seeds, where recorded."""
+    out: Builds = {}
+    for cell in cells:
+        cpu = store.cpu(cell)
+        if cpu is not None:
+            out |= dict.fromkeys(cell.seeds, cpu.split(" @ ")[0])  # one model, whatever its clock
+    return out
+
+
+def online_builds(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> Builds:
+    """seed -> the CPU that computed its stored online cell (which trained the offline policies it deploys)."""
+    data, blocks = data_spec(grid.params, env_id), seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell)
+    return cell_builds(grid.store, [online_cell(grid.params, data, method, sigma, space, b) for b in blocks])
 
 
 def online_runs(
@@ -131,9 +144,9 @@ def _paired(a: Scores, b: Scores) -> stats.Interval | None:
     return stats.paired_difference(np.array([a[s] for s in common]), np.array([b[s] for s in common]))
 
 
-def pairwise_line(label: str, score: dict[str, Scores]) -> str:
+def pairwise_line(label: str, score: dict[str, Scores], builds: dict[str, Builds] | None = None) -> str:
     """Which seed-paired differences between the methods of one env and σ are real (95% CI excluding 0), and
-    for the rest how many seeds would resolve them at the measured spread."""
+    for the rest how many seeds would resolve them at the measured spread; † where the two are of two builds."""
     real, noise = [], []
     names = [m for m in score if len(score[m]) >= 2]
     for i, a in enumerate(names):
@@ -142,22 +155,25 @@ def pairwise_line(label: str, score: dict[str, Scores]) -> str:
             if len(common) < 2:
                 continue
             d = np.array([score[a][s] - score[b][s] for s in common])
-            diff = stats.mean_ci(d)
+            diff, mark = stats.mean_ci(d), _build_mark(builds, a, b)
             if diff.excludes(0.0):
                 hi, lo = (a, b) if diff.mean > 0 else (b, a)
-                real.append(f"{hi} > {lo} ({abs(diff.mean):.1f})")
+                real.append(f"{hi} > {lo} ({abs(diff.mean):.1f}){mark}")
             else:
                 needed = stats.seeds_to_resolve(d)
-                noise.append(f"{a} vs {b} ({_seeds_text(needed)})")
+                noise.append(f"{a} vs {b} ({_seeds_text(needed)}){mark}")
     return (
         f"- {label}: real: {', '.join(real) or 'none'}; within noise (seeds that would resolve it at this "
         f"spread): {', '.join(noise) or 'none'}"
     )
 
 
-def verdict_line(label: str, score: dict[str, Scores], method: str = "rail") -> str | None:
+def verdict_line(
+    label: str, score: dict[str, Scores], method: str = "rail", builds: dict[str, Builds] | None = None
+) -> str | None:
     """Plainly, whether `method`'s online phase beats each other method deploying the same offline policy
-    (its frozen baseline first): the seed-paired difference `method` − other with its 95% CI."""
+    (its frozen baseline first): the seed-paired difference `method` − other with its 95% CI, † where the two
+    are of two builds."""
     others = [m for m in score if m != method and start_method(m) == start_method(method)]
     frozen = frozen_baseline(method, list(score))
     others.sort(key=lambda m: m != frozen)
@@ -166,7 +182,7 @@ def verdict_line(label: str, score: dict[str, Scores], method: str = "rail") -> 
         diff = _paired(score[method], score[other])
         if diff is not None:
             side = "within noise of" if not diff.excludes(0.0) else "beats" if diff.mean > 0 else "below"
-            groups[side].append(f"{other} {diff.text(signed=True)}")
+            groups[side].append(f"{other} {diff.text(signed=True)}{_build_mark(builds, method, other)}")
     if not any(groups.values()):
         return None
     parts = [f"{side} {', '.join(items)}" for side, items in groups.items() if items]
@@ -195,6 +211,10 @@ def best_method(row: dict[str, Scores]) -> str | None:
 def cross_build(a: Builds, b: Builds) -> bool:
     """Whether some seed's two cells were computed on different CPUs (seeds without a record say nothing)."""
     return any(a[s] != b[s] for s in set(a) & set(b))
+
+
+def _build_mark(builds: dict[str, Builds] | None, a: str, b: str) -> str:
+    return CROSS_BUILD if builds is not None and cross_build(builds.get(a, {}), builds.get(b, {})) else ""
 
 
 def _diff_text(diff: stats.Interval | None, signed: bool = False, builds: bool = False) -> str:
@@ -668,17 +688,20 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
             score = {
                 m: {s: float(np.mean([e["score"] for e in r])) for s, r in runs[m].items()} for m in runs
             }
+            builds = {m: online_builds(grid, env_id, m, sigma, space) for m in runs}
             seconds = _update_seconds(costs, env_id, online_variant(sigma, space))
+            label = f"{env_id}, σ = {sigma:g}"
             if sum(bool(r) for r in runs.values()) >= 2:
-                pairwise.append(pairwise_line(f"{env_id}, σ = {sigma:g}", score))
-            if runs.get("rail") and (verdict := verdict_line(f"{env_id}, σ = {sigma:g}", score)):
+                pairwise.append(pairwise_line(label, score, builds))
+            if runs.get("rail") and (verdict := verdict_line(label, score, builds=builds)):
                 verdicts.append(verdict)
             for m in (m for m in cfg.methods if runs[m]):
                 curves.setdefault((env_id, sigma), {})[m] = np.array(
                     [[e["score"] for e in runs[m][s]] for s in sorted(runs[m])]
                 )
                 frozen = frozen_baseline(m, cfg.methods)
-                cell = OnlineCell.of(runs[m], score[m], score.get(frozen, {}) if frozen else None)
+                baseline = (score.get(frozen, {}), builds[frozen]) if frozen else None
+                cell = OnlineCell.of(runs[m], score[m], builds[m], baseline)
                 entry = metrics.setdefault(env_id, {}).setdefault(m, {})
                 entry[f"sigma={sigma}"] = cell.metrics()
                 rows.append([env_id, f"{sigma:g}", m, *cell.cells(n, seconds.get(m))])
@@ -706,23 +729,29 @@ class OnlineCell:
     updates: float  # per run
     gradient_steps: float  # per run
     shifted: float  # share of steps with κ < κ_TH
+    across_builds: bool  # its frozen baseline's cells were computed on another CPU
 
     @classmethod
-    def of(cls, runs: dict[int, list[dict]], score: Scores, frozen: Scores | None) -> OnlineCell:
+    def of(
+        cls, runs: dict[int, list[dict]], score: Scores, builds: Builds, frozen: tuple[Scores, Builds] | None
+    ) -> OnlineCell:
+        """`frozen`: the frozen baseline's scores and builds, if the method has one."""
         per_run = {
             k: float(np.mean([sum(e[k] for e in r) for r in runs.values()]))
             for k in ("updates", "gradient_steps")
         }
         eps = [e for r in runs.values() for e in r]
         shifted = float(np.average([e["shifted_fraction"] for e in eps], weights=[e["steps"] for e in eps]))
-        diff = _paired(score, frozen) if frozen is not None else None
-        return cls(score, diff, per_run["updates"], per_run["gradient_steps"], shifted)
+        diff = _paired(score, frozen[0]) if frozen is not None else None
+        mixed = frozen is not None and cross_build(builds, frozen[1])
+        return cls(score, diff, per_run["updates"], per_run["gradient_steps"], shifted, mixed)
 
     def metrics(self) -> dict[str, Any]:
         return {
             "score": _interval_json(stats.mean_ci(_values(self.score))),
             "per_seed": self.score,
             "delta_to_frozen": _interval_json(self.diff),
+            "delta_to_frozen_across_builds": self.across_builds,
             "updates_per_run": self.updates,
             "shifted_fraction": self.shifted,
         }
@@ -730,7 +759,7 @@ class OnlineCell:
     def cells(self, n_seeds: int, seconds: dict[int, float] | None) -> list[str]:
         return [
             _cell_text(self.score, n_seeds, False),
-            _diff_text(self.diff),
+            _diff_text(self.diff, builds=self.across_builds),
             f"{self.updates:.1f}",
             f"{self.gradient_steps:.0f}",
             f"{np.mean(list(seconds.values())):.1f}" if seconds else "—",
@@ -752,7 +781,8 @@ def _online_text(
         "D4RL score of the episodes of each run (mean over seeds [95% CI]); Δ frozen: seed-paired difference to "
         "the same offline policy deployed frozen, acting as the method acts (a method without a learner: `frozen` "
         "for RAIL's; `frozen-mean`'s and `frozen-tempered`'s are to `frozen`: what sampling the actions costs "
-        f"against μ(s) and against μ(s) + {grid.params.online.temperature}·σ(s)·ε) [95% CI], * = excludes 0; "
+        f"against μ(s) and against μ(s) + {grid.params.online.temperature}·σ(s)·ε) [95% CI], * = excludes 0, "
+        f"{CROSS_BUILD} = {BUILD_CAVEAT} (an online cell trains the offline policies it deploys on its own CPU); "
         "updates, gradient steps and update wall seconds "
         "(on the CPU that ran the cell, costs.jsonl) per run; shifted: steps with κ < κ_TH.\n\n"
         + markdown_table(
