@@ -42,5 +42,19 @@ filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
-    fitted = ccil.clone_on_labels(train, cfg, options.ccil, seeds=seeds, desc=desc, members=options.members)
-    return bc_kalman.with_estimator(fitted, train, options.kalman, seeds=seeds, desc=desc)
+    return fit_members(train, cfg, options.ccil, options.kalman, options.members, seeds=seeds, desc=desc)
+
+
+def fit_members(
+    train: TrainingSet,
+    cfg: PolicyConfig,
+    labels: ccil.Settings,
+    kalman: bc_kalman.Settings,
+    members: int,
+    *,
+    seeds: list[int],
+    desc: str,
+) -> Fitted:
+    """`members` policies per seed on CCIL's rows, acting on a filter of `kalman`'s settings."""
+    fitted = ccil.clone_on_labels(train, cfg, labels, seeds=seeds, desc=desc, members=members)
+    return bc_kalman.with_estimator(fitted, train, kalman, seeds=seeds, desc=desc)

@@ -15,9 +15,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from rail.config import PolicyConfig, _check
-from rail.methods.offline import Fitted, TrainingSet, bc_kalman, bc_kalman_posterior, ccil, ccil_kalman
+from rail.methods.offline import Fitted, TrainingSet, bc_kalman, bc_kalman_posterior, ccil
+from rail.methods.offline.ccil_kalman_ensemble import (  # ccil-kalman's models, trained once for all of them
+    dynamics_settings,
+    filter_dynamics_settings,
+    fit_members,
+)
 
 DISCRIMINATOR = None
+__all__ = ["DISCRIMINATOR", "Settings", "dynamics_settings", "filter_dynamics_settings", "fit"]
 
 
 @dataclass(frozen=True)
@@ -34,14 +40,8 @@ class Settings:
         _check(self.posterior_spread > 0, "posterior_spread", "must be > 0")
 
 
-# the grid's hooks: CCIL's dynamics model and the filter's process model, as ccil-kalman's (shared with it)
-dynamics_settings = ccil_kalman.dynamics_settings
-filter_dynamics_settings = ccil_kalman.filter_dynamics_settings
-
-
 def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
-    fitted = ccil.clone_on_labels(train, cfg, options.ccil, seeds=seeds, desc=desc, members=options.members)
-    fitted = bc_kalman.with_estimator(fitted, train, options.kalman, seeds=seeds, desc=desc)
+    fitted = fit_members(train, cfg, options.ccil, options.kalman, options.members, seeds=seeds, desc=desc)
     return bc_kalman_posterior.on_posterior(fitted, options.posterior_spread)
