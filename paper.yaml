@@ -7,7 +7,7 @@ seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]   # the paper's 10 runs per cell
 seeds_per_cell: 5                        # seeds stacked in one model and one task
 seeds_per_cell_of:                       # env -> method -> seeds per cell where a 5-seed task outlasts a sitting
   Ant-v5: {stable-bc: 1}                 # ≈ 2.7 h per 5-seed block on one AMD EPYC core; one seed ≈ 40 min
-methods: [bc-expert, bc-all, iswbc, iswbc-sample, rail, rail-filter, ccil, dwbc, stable-bc, bc-kalman, ccil-kalman, ccil-kalman-ensemble, ccil-kalman-replay, ccil-kalman-sim, bc-kalman-posterior, ccil-kalman-posterior, ccil-kalman-posterior-pair, bc-history, bc-history-one, bc-history-long, bc-history-narrow, bc-history-clean]   # modules of rail/methods/offline (NAME-WEIGHTING rows too)
+methods: [bc-expert, bc-all, iswbc, iswbc-sample, rail, rail-filter, ccil, dwbc, stable-bc, bc-kalman, ccil-kalman, ccil-kalman-ensemble, ccil-kalman-replay, ccil-kalman-sim, bc-kalman-posterior, ccil-kalman-posterior, ccil-kalman-posterior-pair, ccil-kalman-ensemble-posterior, bc-history, bc-history-one, bc-history-long, bc-history-narrow, bc-history-clean]   # modules of rail/methods/offline (NAME-WEIGHTING rows too)
 # iswbc-sample: ISWBC's discriminator with minibatches drawn ∝ w, to tell its weighting apart from its weights
 # bc-kalman, ccil-kalman (options beyond the paper, issue 15): bc-expert's / CCIL's policy acting on a Kalman
 # estimate of the state (docs/kalman.md); ccil-kalman-replay: ccil-kalman's policy trained also on the filter's
@@ -17,6 +17,8 @@ methods: [bc-expert, bc-all, iswbc, iswbc-sample, rail, rail-filter, ccil, dwbc,
 # filter's posterior (its cubature points) instead of the action at its estimate
 # ccil-kalman-posterior-pair: the same average from one antithetic pair of drawn points per step (2 policy
 # evaluations instead of 2d: an online step's budget)
+# ccil-kalman-ensemble-posterior: ccil-kalman-ensemble's 5 policies per seed acting by ccil-kalman-posterior's rule
+# (its filter and spread): the mean action over the members and the cubature points
 # bc-history (issue 15, estimator vs history policy): BC of a policy on the window of its 8 last noisy observations
 # and 7 past actions, trained under raw noise of s ~ U[0, 0.25]; -one / -long: a window of 1 / 16; -narrow: s ~ U[0, 0.1];
 # -clean: no noise
@@ -25,6 +27,7 @@ ablations:                               # method: variants lacking or replacing
   bc-history: [bc-history-one, bc-history-long, bc-history-narrow, bc-history-clean, bc-kalman]   # window, σ range, the estimator
   # ccil-kalman-sim differs in two: the robot's model, and acting on x̂
   ccil-kalman-posterior: [ccil-kalman, bc-kalman-posterior, ccil-kalman-posterior-pair, ccil-kalman-sim, ccil]
+  ccil-kalman-ensemble-posterior: [ccil-kalman-posterior, ccil-kalman-ensemble]   # the members, the rule
 coverage:                                # the paper's two coverage tables (σ = 0.05, 0.2): method with D_S = these tiers
   method: rail
   sets:
