@@ -1,7 +1,7 @@
 """The Kalman estimator's cost per step (issue 15), against the env's own step.
 
     .venv/bin/python benchmarks/kalman_step.py [--env Hopper-v5] [--steps 2000] [--process simulator]
-        [--posterior-spread 1.5] [--posterior-pairs 1] [--history 8]
+        [--posterior-spread 1.5] [--posterior-pairs 1] [--members 5] [--history 8]
 
 Times KalmanEstimator.step with bc-kalman's process model (3×256, untrained weights: the cost does not depend
 on them), or with ccil-kalman-sim's (the env's simulator, a forward-difference Jacobian), for one episode (the
@@ -10,6 +10,7 @@ env. With --posterior-spread, also the filter and the policy's action together (
 untrained), acting on x̂, on the posterior's cubature points (`*-posterior` methods: 2d policy evaluations and
 one d × d eigendecomposition more per step) and on m drawn antithetic pairs (`ccil-kalman-posterior-pair`: 2m
 evaluations and the same eigendecomposition); for one episode through the online run's compiled per-step path.
+--members M makes every seed's policy an ensemble of M (`ccil-kalman-ensemble`, `-ensemble-posterior`).
 With --history K, also a history policy's step (`bc-history`: its window shifted and the policy on K
 observations and K − 1 actions) against the same policy on one observation, with no filter. Prints µs per
 step and the ratio; one thread, as the grid's workers run.
@@ -78,6 +79,9 @@ def main() -> None:
     parser.add_argument("--process", choices=["learned", "simulator"], default="learned")
     parser.add_argument("--posterior-spread", type=float, default=0.0, help="also time acting on the points")
     parser.add_argument("--posterior-pairs", type=int, default=1, help="drawn pairs per step, with a spread")
+    parser.add_argument(
+        "--members", type=int, default=1, help="policies per seed (an ensemble's mean action)"
+    )
     parser.add_argument("--history", type=int, default=0, help="also time a history policy on K observations")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -116,7 +120,7 @@ def main() -> None:
             f"= {us / (n * b) / env_us:.2f}× env.step"
         )
         if args.posterior_spread > 0:
-            act_on = policy_actor(n, b, d, act)
+            act_on = policy_actor(n, b, d, act, args.members)
             rules = (
                 ("x̂", kf),
                 ("the posterior's cubature points", PosteriorPoints(kf, args.posterior_spread)),
@@ -152,16 +156,17 @@ def acting_step(act_on, filtering, actions: np.ndarray, obs: np.ndarray) -> np.n
     return act_on(filtering.step(actions, obs))
 
 
-def policy_actor(n: int, b: int, d: int, act: int):
-    """act(seen) of params.yaml's policy (untrained, n seeds): for one episode, the online run's compiled
-    per-step path (`choose_action`, μ or the points' mean μ); for a batch, the evaluation's."""
+def policy_actor(n: int, b: int, d: int, act: int, members: int = 1):
+    """act(seen) of params.yaml's policy (untrained, n seeds of `members` each): for one episode, the online
+    run's compiled per-step path (`choose_action`, μ or the points' mean μ); for a batch or an ensemble (which
+    that path does not serve), the evaluation's."""
     cfg = load_params().policy
     policy = GaussianPolicy(
         n_models=n, obs_dim=d, act_dim=act, hidden=cfg.hidden, seeds=list(range(n)), obs_mean=np.zeros(d),
-        obs_std=np.ones(d), log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max,
+        obs_std=np.ones(d), log_std_min=cfg.log_std_min, log_std_max=cfg.log_std_max, members=members,
     )  # fmt: skip
     actor, rng, unbounded = NumpyPolicy(policy), np.random.default_rng(0), np.full(act, np.inf)
-    if n * b == 1:
+    if n * b == 1 and members == 1:
         return lambda seen: choose_action(actor, seen[0, 0], rng, 0.0, -unbounded, unbounded)
     return lambda seen: actions_on(lambda x, t: actor(x), seen, 0)
 
