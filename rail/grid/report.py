@@ -217,22 +217,23 @@ def _build_mark(builds: dict[str, Builds] | None, a: str, b: str) -> str:
     return CROSS_BUILD if builds is not None and cross_build(builds.get(a, {}), builds.get(b, {})) else ""
 
 
-def _diff_text(diff: stats.Interval | None, signed: bool = False, builds: bool = False) -> str:
+def _diff_text(diff: stats.Interval | None, signed: bool = False, across_builds: bool = False) -> str:
     """A paired difference as `mean [low, high]`, * where its CI excludes 0, † where its two cells are of two
-    builds (`builds`); — where there is none."""
+    builds; — where there is none."""
     if diff is None:
         return "—"
-    return diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "") + (CROSS_BUILD if builds else "")
+    mark = CROSS_BUILD if across_builds else ""
+    return diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "") + mark
 
 
-def _cell_text(scores: Scores | None, n_seeds: int, bold: bool, builds: bool = False) -> str:
+def _cell_text(scores: Scores | None, n_seeds: int, bold: bool, across_builds: bool = False) -> str:
     if not scores:
         return "—"
     ci = stats.mean_ci(_values(scores))
     text = f"{ci.mean:.1f} [{ci.low:.1f}, {ci.high:.1f}]"
     if len(scores) < n_seeds:
         text += f" ({len(scores)} seeds)"
-    return f"**{text}**" + (CROSS_BUILD if builds else "") if bold else text
+    return f"**{text}**" + (CROSS_BUILD if across_builds else "") if bold else text
 
 
 def _interval_json(ci: stats.Interval | None) -> dict[str, float] | None:
@@ -279,7 +280,11 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
             diffs = {m: _paired(row[m], row[ref]) for m in methods if m != ref}
             mixed = {m: d is not None and cross_build(builds[m], builds[ref]) for m, d in diffs.items()}
             delta_rows.append(
-                [env_id, f"{sigma:g}", *(_diff_text(d, True, mixed[m]) for m, d in diffs.items())]
+                [
+                    env_id,
+                    f"{sigma:g}",
+                    *(_diff_text(d, signed=True, across_builds=mixed[m]) for m, d in diffs.items()),
+                ]
             )
             for m in methods:
                 entry = by_method.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
@@ -331,11 +336,16 @@ def ablation_section(grid: Grid, space: str) -> str:
             data = data_spec(grid.params, env_id)
             mine = grid.scores(data, method).get(space, {})
             theirs = {v: grid.scores(data, v).get(space, {}) for v in variants}
-            mixed = {v: cross_build(grid.builds(data, method), grid.builds(data, v)) for v in variants}
+            builds = grid.builds(data, method)
+            mixed = {v: cross_build(builds, grid.builds(data, v)) for v in variants}
             for sigma, scores in sorted(mine.items()):
                 diffs = {v: _paired(scores, theirs[v].get(sigma, {})) for v in variants}
                 rows.append(
-                    [env_id, f"{sigma:g}", *(_diff_text(d, True, mixed[v]) for v, d in diffs.items())]
+                    [
+                        env_id,
+                        f"{sigma:g}",
+                        *(_diff_text(d, signed=True, across_builds=mixed[v]) for v, d in diffs.items()),
+                    ]
                 )
         header = ["env", "σ", *(f"{method} − {v}" for v in variants)]
         parts.append(markdown_table(header, rows) if rows else f"{method}: no result yet.\n")
@@ -759,7 +769,7 @@ class OnlineCell:
     def cells(self, n_seeds: int, seconds: dict[int, float] | None) -> list[str]:
         return [
             _cell_text(self.score, n_seeds, False),
-            _diff_text(self.diff, builds=self.across_builds),
+            _diff_text(self.diff, across_builds=self.across_builds),
             f"{self.updates:.1f}",
             f"{self.gradient_steps:.0f}",
             f"{np.mean(list(seconds.values())):.1f}" if seconds else "—",
