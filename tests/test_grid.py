@@ -327,9 +327,10 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
     spec = data_spec(params, "Hopper-v5")
     store = ResultStore(tmp_path)
 
-    def summary(score: float) -> dict:
+    def summary(score: float, probe: float = 1.0) -> dict:
         tier = {"transitions": 100, "d4rl_score": score, "episodes": 1}
-        return {"tiers": {"expert": tier}, "roles": {"expert": "tqc"}, "gmm": {"expert": 2, "supp": 2}}
+        roles = {"expert": "tqc", "probe_returns": {"tqc": probe}}
+        return {"tiers": {"expert": tier}, "roles": roles, "gmm": {"expert": 2, "supp": 2}}
 
     store.save_data(spec, summary(90.0), "One CPU")
     store.save_data(spec, summary(90.0), "Other CPU")  # the same build again: nothing to add
@@ -339,10 +340,12 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
     record = store.data_record(spec)
     assert store.load_data(spec) == summary(90.0)
     assert record["rebuilds"] == [{"cpu": "Other CPU", "summary": summary(88.0)}]
+    store.save_data(spec, summary(88.0, probe=2.0), "Other CPU")  # the same tiers, another probe return
 
     text = data_section(Grid(tiny_paper(tmp_path), params, store))
     assert "| Hopper-v5 | expert tqc | expert 100 (90) | 2 / 2 |" in text
-    assert "- Hopper-v5, on Other CPU: expert 100 (88)" in text
+    # listed once: the report shows the tiers, which are the same
+    assert text.count("- Hopper-v5, on Other CPU: expert 100 (88)") == 1
 
 
 def test_differences_between_cells_of_two_cpus_are_marked_and_the_builds_listed(tmp_path: Path) -> None:

@@ -482,9 +482,10 @@ def data_section(grid: Grid) -> str:
         rows.append(
             [env_id, who, _tiers_text(summary), f"{summary['gmm']['expert']} / {summary['gmm']['supp']}"]
         )
-        rebuilt += [
+        # two rebuilds may differ only where the report does not look (the demonstrators' probe returns)
+        rebuilt += dict.fromkeys(
             f"- {env_id}, on {r['cpu']}: {_tiers_text(r['summary'])}" for r in record.get("rebuilds", [])
-        ]
+        )
     text = (
         "Tiers: transitions (D4RL score of their mean episode return); K: GMM components (expert / supp):\n\n"
         + markdown_table(["env", "demonstrators", "tiers", "K"], rows)
