@@ -7,7 +7,8 @@ one build it is the strongest row acting on x̂: 110.0 / 100.4 / 84.4 / 56.6 at 
 0.1 / 0.2 with the same policies). Nothing was tuned for the pair of them: the filter, its process noise and
 the spread are ccil-kalman-posterior's, so a seed-paired difference to it is the ensemble's effect alone, and
 to ccil-kalman-ensemble the rule's and the filter's. Cost per step: members × 2d policy evaluations (110 on
-Hopper), offline only.
+Hopper), offline only. The gains add only where the rule helps one policy: on Walker2d it costs one policy
+−13.9 at σ = 0.2 and the ensemble −17.8 (docs/kalman.md, "Walker2d on one build").
 """
 
 from __future__ import annotations
