@@ -226,6 +226,17 @@ def _diff_text(diff: stats.Interval | None, signed: bool = False, across_builds:
     return diff.text(signed=signed) + ("*" if diff.excludes(0.0) else "") + mark
 
 
+def _delta_row(
+    env_id: str, sigma: float, diffs: dict[str, stats.Interval | None], across_builds: dict[str, bool]
+) -> list[str]:
+    """A row of signed paired differences, one per compared method, marked where they cross builds."""
+    return [
+        env_id,
+        f"{sigma:g}",
+        *(_diff_text(d, signed=True, across_builds=across_builds[m]) for m, d in diffs.items()),
+    ]
+
+
 def _cell_text(scores: Scores | None, n_seeds: int, bold: bool, across_builds: bool = False) -> str:
     if not scores:
         return "—"
@@ -279,13 +290,7 @@ def offline_section(grid: Grid, space: str, metrics: dict[str, Any]) -> str:
             )
             diffs = {m: _paired(row[m], row[ref]) for m in methods if m != ref}
             mixed = {m: d is not None and cross_build(builds[m], builds[ref]) for m, d in diffs.items()}
-            delta_rows.append(
-                [
-                    env_id,
-                    f"{sigma:g}",
-                    *(_diff_text(d, signed=True, across_builds=mixed[m]) for m, d in diffs.items()),
-                ]
-            )
+            delta_rows.append(_delta_row(env_id, sigma, diffs, mixed))
             for m in methods:
                 entry = by_method.setdefault(m, {}).setdefault(f"sigma={sigma}", {})
                 if m in diffs:
@@ -340,13 +345,7 @@ def ablation_section(grid: Grid, space: str) -> str:
             mixed = {v: cross_build(builds, grid.builds(data, v)) for v in variants}
             for sigma, scores in sorted(mine.items()):
                 diffs = {v: _paired(scores, theirs[v].get(sigma, {})) for v in variants}
-                rows.append(
-                    [
-                        env_id,
-                        f"{sigma:g}",
-                        *(_diff_text(d, signed=True, across_builds=mixed[v]) for v, d in diffs.items()),
-                    ]
-                )
+                rows.append(_delta_row(env_id, sigma, diffs, mixed))
         header = ["env", "σ", *(f"{method} − {v}" for v in variants)]
         parts.append(markdown_table(header, rows) if rows else f"{method}: no result yet.\n")
     return (
