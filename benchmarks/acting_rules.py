@@ -91,8 +91,8 @@ def rollouts(fitted: Fitted, env_id: str, rule: Rule, sigma: float, episodes: in
     alive = np.ones((n, episodes), dtype=bool)
     points = estimator.reset(obs)
     while alive.any():
-        b, k, d = points.shape[1:]
-        average = mu(points.reshape(n, b * k, d)).reshape(n, b, k, -1).mean(2)
+        b, m, d = points.shape[1:]  # episodes, points per episode, state dims
+        average = mu(points.reshape(n, b * m, d)).reshape(n, b, m, -1).mean(2)
         at_mean = mu(points.mean(2))  # the cubature points are symmetric about x̂
         actions = np.clip(rule(np.clip(at_mean, low, high), np.clip(average, low, high)), low, high)
         for i, e in zip(*np.nonzero(alive), strict=True):
