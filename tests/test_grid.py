@@ -12,7 +12,7 @@ from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Para
 from rail.errors import RailError
 from rail.grid.executor import LocalExecutor
 from rail.grid.report import FarCell, Grid, data_section, far_lines, write_paper_report
-from rail.grid.run import estimate_seconds, plan, plan_text, run_grid
+from rail.grid.run import Pace, estimate_seconds, plan, plan_text, run_grid
 from rail.grid.spec import PaperConfig, data_spec, load_paper, paper_cells
 from rail.grid.store import ResultStore
 from tests.conftest import REPO, tiny_demos
@@ -135,6 +135,17 @@ def test_a_task_never_run_on_its_env_is_estimated_from_its_method_on_the_other_e
     scaled = [*elsewhere, cost(other, "x", 4.0)]
     assert estimate_seconds(task, params, scaled) == (25.0 * task.seeds, "other envs")
     assert estimate_seconds(task, params, [cost(task.env_id, "x", 1.0)])[1] == "budget"
+
+
+def test_the_time_left_follows_this_nodes_pace_against_the_estimates() -> None:
+    pace = Pace()
+    assert pace.ratio == 1.0  # nothing measured yet: the estimates as they are
+    pace.record(300.0, 100.0)
+    pace.record(100.0, 100.0)  # 400 s measured where 200 s were estimated
+    assert pace.ratio == 2.0
+    assert (
+        pace.left([3600.0, 1800.0, 1800.0], slots=2) == "≈ 2.0 h left at this node's pace, 2.0× the estimates"
+    )
 
 
 @pytest.mark.agents
@@ -264,6 +275,7 @@ def test_a_failing_cell_stops_neither_the_grid_nor_loses_what_finished(
     # every cell but the failed one (rail: its discriminator)
     assert done == {"bc-expert", "rail", "tsne", "demonstrator"}
     assert any("offline Hopper-v5 rail-filter seeds 0-0 failed" in line for line in lines)
+    assert "left at this node's pace" in lines[1]  # after the first measured task, while others are left
 
 
 def test_rail_paper_plan_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -127,6 +127,28 @@ def _discriminator_of(cell: Cell, params: Params) -> Cell | None:
     return None if name is None else discriminator_cell(params, cell.data, name, cell.seeds)
 
 
+@dataclass
+class Pace:
+    """How fast this node runs against the plan's estimates, over the tasks it measured so far, and so the time
+    left: the estimates are other machines' costs, and one of this project's 2-core machines ran 2.5x slower."""
+
+    measured: float = 0.0
+    estimated: float = 0.0
+
+    def record(self, seconds: float, estimate: float) -> None:
+        self.measured += seconds
+        self.estimated += estimate
+
+    @property
+    def ratio(self) -> float:
+        return self.measured / self.estimated if self.estimated > 0 else 1.0
+
+    def left(self, estimates: list[float], slots: int) -> str:
+        """The hours left for tasks of these estimates, on `slots` slots at this node's pace."""
+        hours = self.ratio * sum(estimates) / 3600 / max(slots, 1)
+        return f"≈ {hours:.1f} h left at this node's pace, {self.ratio:.1f}× the estimates"
+
+
 def run_grid(
     paper: PaperConfig,
     params: Params,
@@ -145,6 +167,9 @@ def run_grid(
         f"paper grid: {len(work.cells)} cells, {len(work.cells) - len(work.missing)} done, "
         f"{len(work.missing)} to compute in {len(work.tasks)} tasks on the {executor.name} executor"
     )
+    costs = store.costs()
+    estimate = {task.key: estimate_seconds(task, params, costs)[0] for task in work.tasks}
+    pace = Pace()
     feeds = {d for task in work.tasks for d in task.deps if d}  # tasks whose values other tasks take
     done: dict[str, Future] = {}  # key -> the finished task's future (its value feeds its dependants)
     failed: dict[str, str] = {}
@@ -182,12 +207,14 @@ def run_grid(
         hit = output.timing.get("cached", False)
         if not hit:  # a cache hit's seconds say nothing about the task's cost
             store.record_cost(task, timed.seconds, executor.name, output.timing, timed.node, timed.cpu)
+            pace.record(timed.seconds, estimate[task.key])
         if task.name == "prepare":
             store.save_data(task.data, output.stored, timed.cpu)
         elif task.cell is not None and not store.has(task.cell):
             line += f" -> {store.save(task.cell, output.stored, timed.cpu)}"
         took = "from this node's cache" if hit else f"{timed.seconds:.0f} s"
-        log(f"{line} ({took})")
+        left = [estimate[t.key] for t in (*queue, *(t for _, t in running.values()))]
+        log(f"{line} ({took})" + (f"; {pace.left(left, executor.slots)}" if left and pace.estimated else ""))
     if failures:
         raise RailError(
             f"{len(failures)} of {len(work.tasks)} tasks failed (every other result is stored; fix and rerun "
