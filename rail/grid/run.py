@@ -130,7 +130,7 @@ def _discriminator_of(cell: Cell, params: Params) -> Cell | None:
 @dataclass
 class Pace:
     """How fast this node runs against the plan's estimates, over the tasks it measured so far, and so the time
-    left: the estimates are other machines' costs, and one of this project's 2-core machines ran 2.5x slower."""
+    left: the estimates are other machines' costs, and one of this project's 2-core machines ran DWBC ≈ 2.7x slower."""
 
     measured: float = 0.0
     estimated: float = 0.0
