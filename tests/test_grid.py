@@ -146,6 +146,7 @@ def test_the_time_left_follows_this_nodes_pace_against_the_estimates() -> None:
     assert (
         pace.left([3600.0, 1800.0, 1800.0], slots=2) == "≈ 2.0 h left at this node's pace, 2.0× the estimates"
     )
+    assert pace.left([600.0], slots=2) == "≈ 10 min left at this node's pace, 2.0× the estimates"
 
 
 @pytest.mark.agents

@@ -145,8 +145,9 @@ class Pace:
 
     def left(self, estimates: list[float], slots: int) -> str:
         """The hours left for tasks of these estimates, on `slots` slots at this node's pace."""
-        hours = self.ratio * sum(estimates) / 3600 / max(slots, 1)
-        return f"≈ {hours:.1f} h left at this node's pace, {self.ratio:.1f}× the estimates"
+        seconds = self.ratio * sum(estimates) / max(slots, 1)
+        left = f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+        return f"≈ {left} left at this node's pace, {self.ratio:.1f}× the estimates"
 
 
 def run_grid(
