@@ -66,8 +66,7 @@ def _mean_score(episodes: Episodes) -> float:
 
 
 def _interval(iv: Interval) -> str:
-    mark = "*" if iv.low > 0 or iv.high < 0 else " "
-    return f"{iv.mean:+6.1f} [{iv.low:+.1f}, {iv.high:+.1f}]{mark}"
+    return f"{iv.text(signed=True):>19}" + ("*" if iv.excludes(0.0) else " ")
 
 
 def report(

@@ -129,8 +129,8 @@ def _discriminator_of(cell: Cell, params: Params) -> Cell | None:
 
 @dataclass
 class Pace:
-    """How fast this node runs against the plan's estimates, over the tasks it measured so far, and so the time
-    left: the estimates are other machines' costs, and one of this project's 2-core machines ran DWBC ≈ 2.7x slower."""
+    """How fast this node runs against the plan's estimates (other machines' costs), over the tasks it measured
+    so far, and so the time left."""
 
     measured: float = 0.0
     estimated: float = 0.0
@@ -144,7 +144,7 @@ class Pace:
         return self.measured / self.estimated if self.estimated > 0 else 1.0
 
     def left(self, estimates: list[float], slots: int) -> str:
-        """The hours left for tasks of these estimates, on `slots` slots at this node's pace."""
+        """The time left for tasks of these estimates, on `slots` slots at this node's pace."""
         seconds = self.ratio * sum(estimates) / max(slots, 1)
         left = f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
         return f"≈ {left} left at this node's pace, {self.ratio:.1f}× the estimates"
