@@ -39,6 +39,10 @@ def online_result(env_id: str, method: str, sigma: float, seed: int) -> Path:
     return DATA / "online" / env_id / online_name(method, sigma, seed).with_suffix(".json")
 
 
+def kappa_sweep_file(env_id: str) -> Path:
+    return DATA / "kappa_sweep" / f"{env_id}.json"
+
+
 def online_log(env_id: str, method: str, sigma: float, seed: int, suffix: str) -> Path:
     """`logs/online/<env>/<method>/sigma-<σ>/seed-<k>.{mcap,rrd}`."""
     return Path("logs") / "online" / env_id / online_name(method, sigma, seed).with_suffix(suffix)

@@ -23,7 +23,7 @@ def _single_thread() -> None:
     torch.set_num_threads(1)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def agents_dir() -> Path:
     if not (AGENTS_DIR / "tqc").is_dir():
         pytest.skip(

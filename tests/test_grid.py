@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -12,7 +13,7 @@ from rail.config import DensityConfig, DiscriminatorConfig, EvaluateConfig, Para
 from rail.errors import RailError
 from rail.grid.executor import LocalExecutor
 from rail.grid.report import FarCell, Grid, data_section, far_lines, write_paper_report
-from rail.grid.run import Pace, estimate_seconds, plan, plan_text, run_grid
+from rail.grid.run import Pace, Plan, estimate_seconds, plan, plan_text, run_grid
 from rail.grid.spec import PaperConfig, data_spec, load_paper, paper_cells
 from rail.grid.store import ResultStore
 from tests.conftest import REPO, tiny_demos
@@ -149,11 +150,24 @@ def test_the_time_left_follows_this_nodes_pace_against_the_estimates() -> None:
     assert pace.left([600.0], slots=2) == "≈ 10 min left at this node's pace, 2.0× the estimates"
 
 
+@pytest.fixture(scope="module")
+def computed_grid(agents_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Plan]:
+    """The tiny grid run once in-process (its results and its cache under one folder), and its plan: the
+    interrupted grid resumes a copy of it, the Ray cluster's run must equal it."""
+    root = tmp_path_factory.mktemp("grid")
+    return root, run_grid(
+        tiny_paper(root / "results"), tiny_params(agents_dir), LocalExecutor(), log=lambda _: None
+    )
+
+
 @pytest.mark.agents
-def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, tmp_path: Path) -> None:
+def test_an_interrupted_grid_computes_only_the_missing_cells(
+    agents_dir: Path, computed_grid: tuple[Path, Plan], tmp_path: Path
+) -> None:
+    computed, first = computed_grid
+    shutil.copytree(computed, tmp_path, dirs_exist_ok=True)
     params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
     store = ResultStore(Path(paper.results))
-    first = run_grid(paper, params, LocalExecutor(), log=lambda _: None)
     assert len(first.missing) == len(first.cells) == 27
     files = {c.key: store.path(c).read_bytes() for c in first.cells}
     builds = sum(c["task"] == "prepare" for c in store.costs())
@@ -231,24 +245,27 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(agents_dir: Path, t
 
 @pytest.mark.agents
 def test_the_grid_on_a_two_node_ray_cluster_equals_the_in_process_run(
-    agents_dir: Path, tmp_path: Path, ray_cluster: str, monkeypatch: pytest.MonkeyPatch
+    agents_dir: Path,
+    computed_grid: tuple[Path, Plan],
+    tmp_path: Path,
+    ray_cluster: str,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     from rail.grid.executor import RayExecutor
 
-    params = tiny_params(agents_dir)
-    local, remote = tiny_paper(tmp_path / "local"), tiny_paper(tmp_path / "ray")
-    run_grid(local, params, LocalExecutor(), threads=1, log=lambda _: None)
+    local = ResultStore(computed_grid[0] / "results")
     monkeypatch.setenv("RAY_ADDRESS", ray_cluster)
     executor = RayExecutor()
     try:
-        work = run_grid(remote, params, executor, threads=1, log=lambda _: None)
+        work = run_grid(
+            tiny_paper(tmp_path / "ray"), tiny_params(agents_dir), executor, threads=1, log=lambda _: None
+        )
     finally:
         executor.close()
     for cell in work.cells:  # every cell, byte for byte (the same machine, one thread per task)
-        assert (
-            ResultStore(tmp_path / "ray").path(cell).read_bytes()
-            == ResultStore(tmp_path / "local").path(cell).read_bytes()
-        ), cell.label
+        assert ResultStore(tmp_path / "ray").path(cell).read_bytes() == local.path(cell).read_bytes(), (
+            cell.label
+        )
     costs = ResultStore(tmp_path / "ray").costs()
     assert {c["executor"] for c in costs} == {"ray"}
     assert len({c["node"] for c in costs}) == 2  # the tasks ran on both nodes

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.mixture import GaussianMixture
 
 from rail.errors import RailError
 
@@ -41,6 +40,8 @@ def fit_gmm(
     z: np.ndarray, *, components: list[int], seed: int, reg_covar: float, name: str
 ) -> tuple[GMMDensity, dict]:
     """Fit one GMM per candidate K and keep the lowest BIC (a single candidate is simply that K)."""
+    from sklearn.mixture import GaussianMixture  # here: ≈ 4 s to import, and only fitting needs it
+
     best: tuple[float, GaussianMixture] | None = None
     bics: dict[int, float] = {}
     for k in components:

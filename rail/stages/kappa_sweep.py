@@ -9,12 +9,9 @@ from pathlib import Path
 from rail.config import Params
 from rail.io import atomic_path
 from rail.online.run import run_episodes
+from rail.paths import kappa_sweep_file
 from rail.stages.online import Run, prepare, summarise
 from rail.telemetry.plots import kappa_sweep_curve
-
-
-def sweep_file(env_id: str) -> Path:
-    return Path("data") / "kappa_sweep" / f"{env_id}.json"
 
 
 def run_kappa_sweep(params: Params, env_id: str) -> str:
@@ -30,7 +27,7 @@ def run_kappa_sweep(params: Params, env_id: str) -> str:
             f"({sum(result.update_seconds):.1f} s)",
             flush=True,
         )
-    out = sweep_file(env_id)
+    out = kappa_sweep_file(env_id)
     with atomic_path(out) as tmp:
         tmp.write_text(
             json.dumps({"env_id": env_id, "sigma": cfg.sigma, "seed": cfg.seed, "rows": rows}, indent=1)

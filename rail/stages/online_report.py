@@ -15,8 +15,7 @@ import numpy as np
 from rail.config import Params
 from rail.errors import RailError
 from rail.io import atomic_path
-from rail.paths import online_result, online_timing
-from rail.stages.kappa_sweep import sweep_file
+from rail.paths import kappa_sweep_file, online_result, online_timing
 from rail.telemetry.plots import return_curves
 from rail.telemetry.tables import markdown_table
 
@@ -104,7 +103,7 @@ def run_online_report(params: Params) -> str:
         png = Path("reports") / f"online-{env_id}.png"
         return_curves(curves, env_id, png)
         lines.append(f"\n![return over episodes]({png.name})\n")
-        sweep = sweep_file(env_id)
+        sweep = kappa_sweep_file(env_id)
         if sweep.exists():
             data = json.loads(sweep.read_text())
             metrics[env_id]["kappa_sweep"] = data["rows"]
