@@ -40,7 +40,8 @@ def fit_gmm(
     z: np.ndarray, *, components: list[int], seed: int, reg_covar: float, name: str
 ) -> tuple[GMMDensity, dict]:
     """Fit one GMM per candidate K and keep the lowest BIC (a single candidate is simply that K)."""
-    from sklearn.mixture import GaussianMixture  # here: ≈ 4 s to import, and only fitting needs it
+    # imported here, not above: with scipy.stats it adds seconds to the start of every stage's process
+    from sklearn.mixture import GaussianMixture
 
     best: tuple[float, GaussianMixture] | None = None
     bics: dict[int, float] = {}
