@@ -228,19 +228,17 @@ def test_dvc_repro_runs_the_whole_pipeline(tiny_repo: Path) -> None:
     ("edit", "message"),
     [
         (("seeds: [0, 1]", 'seeds: "abc"'), "field 'seeds': expected list"),
-        (("envs: [Hopper-v5]", "envs: []"), "field 'envs': must list at least one env"),
         (
             ("  n_ds: 5", "  n_ds: 5\n  kappa_threshold: 5"),
             "field 'online.kappa_threshold': must be in [0, 1]",
         ),
-        (("envs: [Hopper-v5]", "foo: 1\nenvs: [Hopper-v5]"), "unknown field 'foo'"),
-        (("policy: {steps: 50,", "policy: {steps: 0,"), "field 'policy.steps'"),
     ],
 )
 def test_bad_params_under_dvc_repro_stop_first_and_lose_nothing(
     tiny_repo: Path, edit: tuple[str, str], message: str
 ) -> None:
-    """DVC deletes a stage's outputs before rerunning it: the check-params stage must stop the run first."""
+    """DVC deletes a stage's outputs before rerunning it: the check-params stage must stop the run first.
+    A type at the top and a range deep in a section; test_config checks every message in-process."""
     params = tiny_repo / "params.yaml"
     before = outputs(tiny_repo)
     assert TINY_PIPELINE.count(edit[0]) == 1
