@@ -59,18 +59,20 @@ def test_help_lists_the_stages(capsys: pytest.CaptureFixture[str]) -> None:
 
 START_UP_PROBE = """
 import importlib, pkgutil, sys
-import rail.methods.offline, rail.stages
-stages = [f"rail.stages.{m.name}" for m in pkgutil.iter_modules(rail.stages.__path__)]
-methods = [f"rail.methods.offline.{n.replace('-', '_')}" for n in rail.methods.offline.method_names()]
-for name in stages + methods:
-    importlib.import_module(name)
+import rail.stages
+from rail.methods import offline, online
+for stage in pkgutil.iter_modules(rail.stages.__path__):
+    importlib.import_module(f"rail.stages.{stage.name}")
+for registry in (offline, online):
+    for name in registry.method_names():
+        registry.method_module(name)
 print("sklearn" in sys.modules)
 """
 
 
 def test_no_stage_and_no_method_loads_scikit_learn_before_it_fits() -> None:
     """scikit-learn with scipy.stats costs a process seconds to import; only fitting a GMM or a t-SNE needs
-    it, so every stage (and the method registry that validating params.yaml imports) starts without it."""
+    it, so every stage (and the method registries that validating params.yaml imports) starts without it."""
     run = subprocess.run([sys.executable, "-c", START_UP_PROBE], capture_output=True, text=True, check=True)
     assert run.stdout.strip() == "False", run.stderr
 

@@ -156,7 +156,7 @@ def computed_grid(agents_dir: Path, tmp_path_factory: pytest.TempPathFactory) ->
     interrupted grid resumes a copy of it, the Ray cluster's run must equal it."""
     root = tmp_path_factory.mktemp("grid")
     return root, run_grid(
-        tiny_paper(root / "results"), tiny_params(agents_dir), LocalExecutor(), log=lambda _: None
+        tiny_paper(root / "results"), tiny_params(agents_dir), LocalExecutor(), threads=1, log=lambda _: None
     )
 
 
@@ -253,7 +253,7 @@ def test_the_grid_on_a_two_node_ray_cluster_equals_the_in_process_run(
 ) -> None:
     from rail.grid.executor import RayExecutor
 
-    local = ResultStore(computed_grid[0] / "results")
+    local, remote = ResultStore(computed_grid[0] / "results"), ResultStore(tmp_path / "ray")
     monkeypatch.setenv("RAY_ADDRESS", ray_cluster)
     executor = RayExecutor()
     try:
@@ -263,10 +263,8 @@ def test_the_grid_on_a_two_node_ray_cluster_equals_the_in_process_run(
     finally:
         executor.close()
     for cell in work.cells:  # every cell, byte for byte (the same machine, one thread per task)
-        assert ResultStore(tmp_path / "ray").path(cell).read_bytes() == local.path(cell).read_bytes(), (
-            cell.label
-        )
-    costs = ResultStore(tmp_path / "ray").costs()
+        assert remote.path(cell).read_bytes() == local.path(cell).read_bytes(), cell.label
+    costs = remote.costs()
     assert {c["executor"] for c in costs} == {"ray"}
     assert len({c["node"] for c in costs}) == 2  # the tasks ran on both nodes
 
