@@ -205,6 +205,8 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(
     write_paper_report(paper, params, reports, tmp_path / "metrics")
     text = (reports / "paper.md").read_text()
     assert "## Headline: offline table, `raw` noise" in text and "## Coverage" in text
+    # every online run (4 methods × 4 seeds) started from the weights its offline cell evaluated
+    assert text.count("Deployed weights: 16 of 16 online runs recording them started from") == 2
     assert "## Online phase, `std` noise" in text and "Seed-paired differences between every two" in text
     assert (reports / "paper" / "tsne.png").stat().st_size > 10_000
     metrics = json.loads((tmp_path / "metrics" / "offline.json").read_text())
@@ -374,6 +376,27 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
     assert "| Hopper-v5 | expert tqc | expert 100 (90) | 2 / 2 |" in text
     # listed once: the report shows the tiers, which are the same
     assert text.count("- Hopper-v5, on Other CPU: expert 100 (88)") == 1
+
+
+def test_online_runs_that_started_from_other_weights_than_the_offline_table_are_named(tmp_path: Path) -> None:
+    from rail.grid.report import deployed_line
+    from rail.grid.spec import offline_cell, online_cell
+
+    params, paper = tiny_params(), tiny_paper(tmp_path)
+    paper = dataclasses.replace(paper, online=dataclasses.replace(paper.online, methods=["frozen", "bi"]))
+    store, data = ResultStore(tmp_path), data_spec(params, "Hopper-v5")
+    grid = Grid(paper, params, store)
+    assert deployed_line(grid, "raw") == ""  # nothing recorded yet: no line
+    for block in paper.blocks("Hopper-v5", "rail"):  # frozen and bi deploy RAIL's policies
+        store.save(offline_cell(params, data, "rail", block), {"deployed": [f"w{s}" for s in block]}, "AMD")
+        for method in ("frozen", "bi"):
+            started = {s: "other" if (method, s) == ("bi", 3) else f"w{s}" for s in block}
+            runs = {str(s): {"deployed": d, "episodes": []} for s, d in started.items()}
+            store.save(online_cell(params, data, method, 0.1, "raw", block), {"runs": runs}, "AMD")
+    assert deployed_line(grid, "raw") == (
+        "Deployed weights: 7 of 8 online runs recording them started from the policy and filter that the "
+        "offline table evaluated for their seed; other weights: Hopper-v5 bi σ = 0.1 (seeds 3).\n\n"
+    )
 
 
 def test_differences_between_cells_of_two_cpus_are_marked_and_the_builds_listed(tmp_path: Path) -> None:

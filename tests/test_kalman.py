@@ -29,6 +29,7 @@ from rail.models.kalman import (
     load_kalman,
     save_kalman,
 )
+from rail.models.nets import digest
 from tests.conftest import small_policy
 
 DT, OMEGA2, DAMPING = 0.05, 4.0, 0.5  # a damped spring: v' = v − (ω² q + c v) dt, q' = q + dt (v + v') / 2
@@ -692,8 +693,6 @@ def test_ccil_kalman_ensemble_posterior_is_the_ensembles_policy_on_ccil_kalman_p
 
 
 def test_a_selected_estimator_gives_that_seeds_estimates() -> None:
-    from rail.models.kalman import select_estimator
-
     spec = KalmanSpec(spring_structure(2), tiny_dynamics([3, 4]), min_rate=0.05)
     structure = dataclasses.replace(
         spec.structure, learned=np.array([1, 3]), pos=np.array([0]), vel=np.array([1])
@@ -707,13 +706,15 @@ def test_a_selected_estimator_gives_that_seeds_estimates() -> None:
     spec = dataclasses.replace(spec, structure=structure)
     gen = np.random.default_rng(0)
     obs, actions = gen.normal(size=(6, 2, 1, 4)), gen.normal(size=(5, 2, 1, 2))
-    both, one = spec.start(), select_estimator(spec, 1).start()
+    both, one = spec.start(), spec.for_seed(1).start()
     np.testing.assert_allclose(one.reset(obs[0, 1:]), both.reset(obs[0])[1:], rtol=1e-6)
     for t in range(5):
         np.testing.assert_allclose(
             one.step(actions[t, 1:], obs[t + 1, 1:]), both.step(actions[t], obs[t + 1])[1:], rtol=1e-6
         )
-    assert select_estimator(spec, 1).dynamics.kwargs["seeds"] == [4]
+    assert spec.for_seed(1).dynamics.kwargs["seeds"] == [4]
+    # what an online cell records of the filter it deploys: its model's weights and its measured noise
+    assert digest(spec.for_seed(1)) == digest(spec.for_seed(1)) != digest(spec.for_seed(0))
 
 
 def test_an_online_run_refuses_drawn_actions_from_a_policy_on_posterior_points() -> None:

@@ -70,6 +70,22 @@ def test_an_ensemble_seed_acts_with_its_members_mean_and_member_zero_is_the_plai
         NumpyPolicy(ensemble).act(obs[0, 0], np.zeros(2), -np.ones(2), np.ones(2))
 
 
+def test_a_digest_tells_weights_apart_by_one_bit_and_sees_every_part() -> None:
+    from rail.models.history import HistorySpec
+    from rail.models.nets import digest, select_model
+
+    policy = small_policy(3, 2, 8, [4, 6])
+    first = digest(select_model(policy, 0))
+    assert first == digest(select_model(policy, 0)) and first != digest(select_model(policy, 1))
+    with torch.no_grad():  # the last bit of one weight
+        w = policy.net.weights[0]
+        w[0, 0, 0] = torch.nextafter(w[0, 0, 0], torch.tensor(1.0))
+    assert digest(select_model(policy, 0)) != first and len(first) == 16
+    window = HistorySpec(window=8, past_actions=2)
+    assert digest(policy, window) != digest(policy, HistorySpec(window=8, past_actions=0))
+    assert digest(policy, window) != digest(window, policy) and digest(policy, None) != digest(policy)
+
+
 def test_gaussian_log_prob_by_hand() -> None:
     policy = small_policy(2, 1, 4, [0])
     with torch.no_grad():

@@ -80,6 +80,15 @@ class Grid:
         blocks = self.paper.blocks(data.env_id, method)
         return cell_builds(self.store, [offline_cell(self.params, data, method, b) for b in blocks])
 
+    def deployed(self, data: DataSpec, method: str) -> dict[int, str]:
+        """seed -> the digest of the policy (and estimator) its offline cell evaluated, where recorded."""
+        out: dict[int, str] = {}
+        for block in self.paper.blocks(data.env_id, method):
+            result = self.store.load(offline_cell(self.params, data, method, block)) or {}
+            if "deployed" in result:
+                out |= dict(zip(block, result["deployed"], strict=True))
+        return out
+
     def demonstrator(self, data: DataSpec) -> dict[str, dict[float, Scores]]:
         """space -> σ -> episode -> score of the agent that recorded D_E (one agent: its episodes are the
         samples of its CI)."""
@@ -122,6 +131,41 @@ def online_runs(
         if result is not None:
             runs |= {int(seed): run["episodes"] for seed, run in result["runs"].items()}
     return runs
+
+
+def online_deployed(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, str]:
+    """seed -> the digest of the policy (and estimator) its online run started from, where recorded."""
+    data, out = data_spec(grid.params, env_id), {}
+    for block in seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell):
+        result = grid.store.load(online_cell(grid.params, data, method, sigma, space, block))
+        if result is not None:
+            out |= {int(s): run["deployed"] for s, run in result["runs"].items() if "deployed" in run}
+    return out
+
+
+def deployed_line(grid: Grid, space: str) -> str:
+    """Whether each online run started from the very weights its START method's offline cell evaluated: a
+    cell retrains them where its node's cache lacks them, and float rounding (another CPU, other threads)
+    makes them other weights, so its Δ frozen may compare two trainings."""
+    same, differing, other = 0, 0, []
+    for env_id in grid.paper.envs:
+        data = data_spec(grid.params, env_id)
+        for method in grid.paper.online.methods:
+            evaluated = grid.deployed(data, start_method(method))
+            for sigma in grid.paper.online.sigmas:
+                started = online_deployed(grid, env_id, method, sigma, space)
+                seeds = [s for s in sorted(started) if s in evaluated]
+                differ = [s for s in seeds if started[s] != evaluated[s]]
+                same, differing = same + len(seeds) - len(differ), differing + len(differ)
+                if differ:
+                    other.append(f"{env_id} {method} σ = {sigma:g} (seeds {', '.join(map(str, differ))})")
+    if not same and not differing:
+        return ""
+    text = (
+        f"Deployed weights: {same} of {same + differing} online runs recording them "
+        "started from the policy and filter that the offline table evaluated for their seed"
+    )
+    return text + (f"; other weights: {'; '.join(other)}.\n\n" if other else ".\n\n")
 
 
 def ema_l1(scores: np.ndarray, alpha: float) -> float:
@@ -727,7 +771,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     if not rows:
         return "No online cell computed yet.\n"
     figures = online_figures(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
-    return _online_text(grid, rows, pairwise, verdicts, stability, utm, figures)
+    return _online_text(grid, rows, deployed_line(grid, space), pairwise, verdicts, stability, utm, figures)
 
 
 @dataclass(frozen=True)
@@ -780,6 +824,7 @@ class OnlineCell:
 def _online_text(
     grid: Grid,
     rows: list[list[str]],
+    deployed: str,
     pairwise: list[str],
     verdicts: list[str],
     stability: dict[str, dict[str, Scores]],
@@ -799,7 +844,9 @@ def _online_text(
             ["env", "σ", "method", "score", "Δ frozen", "updates", "gradient steps", "update s", "shifted"],
             rows,
         )
-        + "\nDoes RAIL's online phase beat its frozen policy and the methods deploying the same offline policy? "
+        + "\n"
+        + deployed
+        + "Does RAIL's online phase beat its frozen policy and the methods deploying the same offline policy? "
         "rail − method, seed-paired [95% CI]; beats / below: the CI excludes 0, within noise: it does not.\n\n"
         + "\n".join(verdicts)
         + "\n\nSeed-paired differences between every two methods (score points):\n\n"

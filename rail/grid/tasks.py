@@ -204,8 +204,16 @@ def offline(
         "final": fitted.log[-1],  # the method's last log row (e.g. DWBC's d on each side)
         "extra": _plain(fitted.extra),  # what else it measured (CCIL's labels, its dynamics model's errors)
         "evaluation": results,
+        "deployed": [_deployed_digest(fitted.policy, fitted.estimator, k) for k in range(len(cell.seeds))],
     }
     return Output(stored, fitted)
+
+
+def _deployed_digest(policy: Any, estimator: Any, k: int) -> str:
+    """What seed k of a block acts with: its policy's weights and its estimator (None: the observation)."""
+    from rail.models.nets import digest, select_model
+
+    return digest(select_model(policy, k), estimator.for_seed(k) if estimator is not None else None)
 
 
 def _plain(value: Any) -> Any:
@@ -218,7 +226,6 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
     START method (and its estimator) and RAIL's discriminator of that seed (no MCAP: the grid keeps
     per-episode numbers)."""
     from rail.methods.losses import bc_weights
-    from rail.models.kalman import select_estimator
     from rail.models.nets import select_model
     from rail.online.run import run_episodes
     from rail.stages.online import Run, build_run, summarise
@@ -228,6 +235,7 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
     sigma = cell.settings["sigma"]
     runs, update_seconds = {}, []
     for k, seed in enumerate(cell.seeds):
+        start = _deployed_digest(deployed.policy, deployed.estimator, k)  # before any update
         run = Run(cell.data.env_id, cell.method, sigma, seed, cfg.kappa_threshold, cfg.episodes)
         spec = build_run(
             cfg,
@@ -238,10 +246,14 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
             select_model(discriminator.value.carry.disc, k),
             bc_weights(discriminator.value.carry.d[k]),
             _online_options(cell),
-            estimator=select_estimator(deployed.estimator, k) if deployed.estimator is not None else None,
+            estimator=deployed.estimator.for_seed(k) if deployed.estimator is not None else None,
         )
         result = run_episodes(spec, None, desc=f"{cell.label} seed {seed}")
-        runs[str(seed)] = {"summary": summarise(result.episodes), "episodes": result.episodes}
+        runs[str(seed)] = {
+            "summary": summarise(result.episodes),
+            "deployed": start,
+            "episodes": result.episodes,
+        }
         update_seconds.append(round(sum(result.update_seconds), 3))
     return Output({"runs": runs}, timing={"update_seconds": update_seconds})
 

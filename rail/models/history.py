@@ -29,6 +29,9 @@ class HistorySpec:
     def input_dim(self, obs_dim: int) -> int:
         return self.window * obs_dim + (self.window - 1) * self.past_actions
 
+    def for_seed(self, k: int) -> HistorySpec:
+        return self  # the same window for every seed
+
     def start(self) -> History:
         return History(self)
 

@@ -403,6 +403,12 @@ class KalmanSpec:
     def input_dim(self, obs_dim: int) -> int:
         return obs_dim  # the policy acts on estimates of the state
 
+    def for_seed(self, k: int) -> KalmanSpec:
+        """Seed k's estimator as a stack of one (the online phase deploys one seed at a time)."""
+        structure = dataclasses.replace(self.structure, q_learned=self.structure.q_learned[k : k + 1])
+        dynamics = select_dynamics(self.dynamics, k) if self.dynamics is not None else None
+        return dataclasses.replace(self, structure=structure, dynamics=dynamics)
+
     def start(self) -> KalmanEstimator | PosteriorPoints | PosteriorPairs:
         learned = self.structure.learned
         process = (
@@ -484,13 +490,6 @@ def principal_roots(P: np.ndarray) -> np.ndarray:
     eigenvalues count as 0)."""
     w, v = np.linalg.eigh(P)
     return v * np.sqrt(np.maximum(w, 0.0))[..., None, :]
-
-
-def select_estimator(spec: KalmanSpec, k: int) -> KalmanSpec:
-    """Seed k's estimator as a stack of one (the online phase deploys one seed at a time)."""
-    structure = dataclasses.replace(spec.structure, q_learned=spec.structure.q_learned[k : k + 1])
-    dynamics = select_dynamics(spec.dynamics, k) if spec.dynamics is not None else None
-    return dataclasses.replace(spec, structure=structure, dynamics=dynamics)
 
 
 def save_kalman(path: Path, spec: KalmanSpec) -> None:

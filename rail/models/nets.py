@@ -5,6 +5,8 @@ Saved models hold their constructor arguments beside their weights and are rebui
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 from pathlib import Path
 from typing import Any
@@ -175,6 +177,33 @@ def load_model(path: Path, *, obs_dim: int | None = None, act_dim: int | None = 
     model.load_state_dict(payload["state"])
     model.extra = payload["extra"]
     return model
+
+
+def digest(*parts: Any) -> str:
+    """16 hex digits of sha256 over these parts' numbers, in order: a module's state, a dataclass's fields,
+    arrays, numbers, strings. Which exact weights and filter a run deployed: equal on one machine for the
+    same training, and telling apart two trainings that differ in a float's last bit."""
+    h = hashlib.sha256()
+    for part in parts:
+        _feed(h, part)
+    return h.hexdigest()[:16]
+
+
+def _feed(h: Any, part: Any) -> None:
+    if isinstance(part, nn.Module):
+        for name, tensor in part.state_dict().items():
+            h.update(name.encode())
+            h.update(tensor.detach().contiguous().numpy().tobytes())
+    elif dataclasses.is_dataclass(part):
+        for f in dataclasses.fields(part):
+            h.update(f.name.encode())
+            _feed(h, getattr(part, f.name))
+    elif isinstance(part, str):
+        h.update(part.encode())
+    elif part is None:
+        h.update(b"\0")
+    else:
+        h.update(np.asarray(part).tobytes())
 
 
 def select_model(model: GaussianPolicy | Discriminator, k: int) -> Any:
