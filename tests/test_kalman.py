@@ -507,6 +507,7 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     from rail.grid.run import plan, run_grid
     from rail.grid.spec import PaperConfig, paper_cells
     from rail.grid.store import ResultStore
+    from rail.methods.online import start_method
     from tests.test_dynamics import tiny_dynamics
     from tests.test_grid import tiny_paper, tiny_params
 
@@ -553,6 +554,11 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
     pair = stored["ccil-kalman-posterior-pair"]
     assert pair["final_nll"] == stored["ccil-kalman"]["final_nll"]  # the same policy, acting on drawn pairs
     assert pair["evaluation"]["raw"]["sigma=0.2"] != stored["ccil-kalman"]["evaluation"]["raw"]["sigma=0.2"]
+    deployed = {m: stored[m]["deployed"] for m in stored}  # per seed: the policy's weights and its filter
+    assert deployed["bc-kalman"] != deployed["bc-expert"]  # the same policy, on a filter
+    assert (
+        deployed["ccil-kalman-posterior-pair"] != deployed["ccil-kalman"]
+    )  # the same filter, on drawn pairs
     # online: each run deploys its START's offline cell; only ccil-kalman-online updates (once per episode)
     starts = {t.cell.method: t.deps[2] for t in tasks if t.name == "online"}
     assert starts == {
@@ -571,6 +577,8 @@ def test_kalman_cells_through_the_grid(agents_dir: Path, tmp_path: Path) -> None
         # the rule choice explores: its first episode acts on the estimate, its second on drawn pairs
         chosen = runs["ccil-kalman-select"][seed]["episodes"]
         assert [e["return"] for e in chosen] == [frozen[0]["return"], on_pairs[1]["return"]]
+    started = {(m, int(s)): run["deployed"] for m, by_seed in runs.items() for s, run in by_seed.items()}
+    assert started == {(m, s): deployed[start_method(m)][s] for m, s in started}  # what its START evaluated
 
 
 # ---- ccil-kalman-replay: the policy trained on the filter's estimates along noisy replays of D_E ----------

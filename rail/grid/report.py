@@ -121,26 +121,27 @@ def online_builds(grid: Grid, env_id: str, method: str, sigma: float, space: str
     return cell_builds(grid.store, [online_cell(grid.params, data, method, sigma, space, b) for b in blocks])
 
 
-def online_runs(
-    grid: Grid, env_id: str, method: str, sigma: float, space: str
-) -> dict[int, list[dict[str, Any]]]:
-    """seed -> the run's episodes, over the blocks stored so far."""
+def _online_runs(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, dict[str, Any]]:
+    """seed -> its stored run, over the blocks stored so far."""
     data, runs = data_spec(grid.params, env_id), {}
     for block in seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell):
         result = grid.store.load(online_cell(grid.params, data, method, sigma, space, block))
         if result is not None:
-            runs |= {int(seed): run["episodes"] for seed, run in result["runs"].items()}
+            runs |= {int(seed): run for seed, run in result["runs"].items()}
     return runs
+
+
+def online_runs(
+    grid: Grid, env_id: str, method: str, sigma: float, space: str
+) -> dict[int, list[dict[str, Any]]]:
+    """seed -> the run's episodes, over the blocks stored so far."""
+    return {s: run["episodes"] for s, run in _online_runs(grid, env_id, method, sigma, space).items()}
 
 
 def online_deployed(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, str]:
     """seed -> the digest of the policy (and estimator) its online run started from, where recorded."""
-    data, out = data_spec(grid.params, env_id), {}
-    for block in seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell):
-        result = grid.store.load(online_cell(grid.params, data, method, sigma, space, block))
-        if result is not None:
-            out |= {int(s): run["deployed"] for s, run in result["runs"].items() if "deployed" in run}
-    return out
+    runs = _online_runs(grid, env_id, method, sigma, space)
+    return {s: run["deployed"] for s, run in runs.items() if "deployed" in run}
 
 
 def deployed_line(grid: Grid, space: str) -> str:
