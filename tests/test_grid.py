@@ -379,21 +379,30 @@ def test_a_data_set_rebuilt_on_another_cpu_keeps_its_first_summary_and_lists_the
 
 
 def test_online_runs_that_started_from_other_weights_than_the_offline_table_are_named(tmp_path: Path) -> None:
-    from rail.grid.report import deployed_line
+    from rail.grid.report import deployed_line, online_runs
     from rail.grid.spec import offline_cell, online_cell
 
     params, paper = tiny_params(), tiny_paper(tmp_path)
     paper = dataclasses.replace(paper, online=dataclasses.replace(paper.online, methods=["frozen", "bi"]))
     store, data = ResultStore(tmp_path), data_spec(params, "Hopper-v5")
     grid = Grid(paper, params, store)
-    assert deployed_line(grid, "raw") == ""  # nothing recorded yet: no line
+
+    def recorded() -> dict:  # what the online section gathers from the runs it reads
+        return {
+            ("Hopper-v5", m, 0.1): {
+                s: r["deployed"] for s, r in online_runs(grid, "Hopper-v5", m, 0.1, "raw").items()
+            }
+            for m in ("frozen", "bi")
+        }
+
+    assert deployed_line(grid, recorded()) == ""  # nothing recorded yet: no line
     for block in paper.blocks("Hopper-v5", "rail"):  # frozen and bi deploy RAIL's policies
         store.save(offline_cell(params, data, "rail", block), {"deployed": [f"w{s}" for s in block]}, "AMD")
         for method in ("frozen", "bi"):
             started = {s: "other" if (method, s) == ("bi", 3) else f"w{s}" for s in block}
             runs = {str(s): {"deployed": d, "episodes": []} for s, d in started.items()}
             store.save(online_cell(params, data, method, 0.1, "raw", block), {"runs": runs}, "AMD")
-    assert deployed_line(grid, "raw") == (
+    assert deployed_line(grid, recorded()) == (
         "Deployed weights: 7 of 8 online runs recording them started from the policy and filter that the "
         "offline table evaluated for their seed; other weights: Hopper-v5 bi σ = 0.1 (seeds 3).\n\n"
     )

@@ -121,8 +121,9 @@ def online_builds(grid: Grid, env_id: str, method: str, sigma: float, space: str
     return cell_builds(grid.store, [online_cell(grid.params, data, method, sigma, space, b) for b in blocks])
 
 
-def _online_runs(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, dict[str, Any]]:
-    """seed -> its stored run, over the blocks stored so far."""
+def online_runs(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, dict[str, Any]]:
+    """seed -> its stored run (its summary, the digest of what it started from where recorded, its episodes),
+    over the blocks stored so far."""
     data, runs = data_spec(grid.params, env_id), {}
     for block in seed_blocks(grid.paper.seeds, grid.paper.seeds_per_cell):
         result = grid.store.load(online_cell(grid.params, data, method, sigma, space, block))
@@ -131,35 +132,21 @@ def _online_runs(grid: Grid, env_id: str, method: str, sigma: float, space: str)
     return runs
 
 
-def online_runs(
-    grid: Grid, env_id: str, method: str, sigma: float, space: str
-) -> dict[int, list[dict[str, Any]]]:
-    """seed -> the run's episodes, over the blocks stored so far."""
-    return {s: run["episodes"] for s, run in _online_runs(grid, env_id, method, sigma, space).items()}
-
-
-def online_deployed(grid: Grid, env_id: str, method: str, sigma: float, space: str) -> dict[int, str]:
-    """seed -> the digest of the policy (and estimator) its online run started from, where recorded."""
-    runs = _online_runs(grid, env_id, method, sigma, space)
-    return {s: run["deployed"] for s, run in runs.items() if "deployed" in run}
-
-
-def deployed_line(grid: Grid, space: str) -> str:
-    """Whether each online run started from the very weights its START method's offline cell evaluated: a
-    cell retrains them where its node's cache lacks them, and float rounding (another CPU, other threads)
-    makes them other weights, so its Δ frozen may compare two trainings."""
-    same, differing, other = 0, 0, []
-    for env_id in grid.paper.envs:
-        data = data_spec(grid.params, env_id)
-        for method in grid.paper.online.methods:
-            evaluated = grid.deployed(data, start_method(method))
-            for sigma in grid.paper.online.sigmas:
-                started = online_deployed(grid, env_id, method, sigma, space)
-                seeds = [s for s in sorted(started) if s in evaluated]
-                differ = [s for s in seeds if started[s] != evaluated[s]]
-                same, differing = same + len(seeds) - len(differ), differing + len(differ)
-                if differ:
-                    other.append(f"{env_id} {method} σ = {sigma:g} (seeds {', '.join(map(str, differ))})")
+def deployed_line(grid: Grid, started: dict[tuple[str, str, float], dict[int, str]]) -> str:
+    """Whether each online run started from the very weights its START method's offline cell evaluated
+    (`started`: (env, method, σ) -> seed -> the digest its run recorded): a cell retrains them where its node's
+    cache lacks them, and float rounding (another CPU, other threads) makes them other weights, so its
+    Δ frozen may compare two trainings."""
+    same, differing, other, evaluated = 0, 0, [], {}
+    for (env_id, method, sigma), digests in started.items():
+        start = (env_id, start_method(method))
+        if start not in evaluated:
+            evaluated[start] = grid.deployed(data_spec(grid.params, env_id), start[1])
+        seeds = [s for s in sorted(digests) if s in evaluated[start]]
+        differ = [s for s in seeds if digests[s] != evaluated[start][s]]
+        same, differing = same + len(seeds) - len(differ), differing + len(differ)
+        if differ:
+            other.append(f"{env_id} {method} σ = {sigma:g} (seeds {', '.join(map(str, differ))})")
     if not same and not differing:
         return ""
     text = (
@@ -735,11 +722,14 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     """Per env and σ: each method's mean score over its episodes, the paired difference to `frozen`, update
     counts, the shifted fraction; the learning-stability table; RAIL vs RAIL-UTM."""
     cfg, n = grid.paper.online, len(grid.paper.seeds)
-    rows, stability, utm, curves, pairwise, verdicts = [], {}, [], {}, [], []
+    rows, stability, utm, curves, pairwise, verdicts, started = [], {}, [], {}, [], [], {}
     costs = grid.store.costs()
     for env_id in grid.paper.envs:
         for sigma in cfg.sigmas:
-            runs = {m: online_runs(grid, env_id, m, sigma, space) for m in cfg.methods}
+            stored = {m: online_runs(grid, env_id, m, sigma, space) for m in cfg.methods}
+            runs = {m: {s: run["episodes"] for s, run in stored[m].items()} for m in stored}
+            for m, by_seed in stored.items():
+                started[env_id, m, sigma] = {s: r["deployed"] for s, r in by_seed.items() if "deployed" in r}
             score = {
                 m: {s: float(np.mean([e["score"] for e in r])) for s, r in runs[m].items()} for m in runs
             }
@@ -772,7 +762,7 @@ def online_section(grid: Grid, space: str, figure: Path, metrics: dict[str, Any]
     if not rows:
         return "No online cell computed yet.\n"
     figures = online_figures(curves, list(grid.paper.envs), sorted(cfg.sigmas), figure)
-    return _online_text(grid, rows, deployed_line(grid, space), pairwise, verdicts, stability, utm, figures)
+    return _online_text(grid, rows, deployed_line(grid, started), pairwise, verdicts, stability, utm, figures)
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from rail.methods.offline import (
     needs_discriminator,
     split_method,
 )
+from rail.models.nets import digest, select_model
 from rail.stages.demos import run_demos
 
 T = TypeVar("T")
@@ -204,16 +205,15 @@ def offline(
         "final": fitted.log[-1],  # the method's last log row (e.g. DWBC's d on each side)
         "extra": _plain(fitted.extra),  # what else it measured (CCIL's labels, its dynamics model's errors)
         "evaluation": results,
-        "deployed": [_deployed_digest(fitted.policy, fitted.estimator, k) for k in range(len(cell.seeds))],
+        "deployed": [digest(*_seed_k(fitted.policy, fitted.estimator, k)) for k in range(len(cell.seeds))],
     }
     return Output(stored, fitted)
 
 
-def _deployed_digest(policy: Any, estimator: Any, k: int) -> str:
-    """What seed k of a block acts with: its policy's weights and its estimator (None: the observation)."""
-    from rail.models.nets import digest, select_model
-
-    return digest(select_model(policy, k), estimator.for_seed(k) if estimator is not None else None)
+def _seed_k(policy: Any, estimator: Any, k: int) -> tuple[Any, Any]:
+    """What seed k of a block acts with, as its own copies: its policy and its estimator (None: the
+    observation)."""
+    return select_model(policy, k), estimator.for_seed(k) if estimator is not None else None
 
 
 def _plain(value: Any) -> Any:
@@ -226,7 +226,6 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
     START method (and its estimator) and RAIL's discriminator of that seed (no MCAP: the grid keeps
     per-episode numbers)."""
     from rail.methods.losses import bc_weights
-    from rail.models.nets import select_model
     from rail.online.run import run_episodes
     from rail.stages.online import Run, build_run, summarise
 
@@ -235,18 +234,19 @@ def online(cell: Any, prepared: Timed, discriminator: Timed, policy: Timed) -> O
     sigma = cell.settings["sigma"]
     runs, update_seconds = {}, []
     for k, seed in enumerate(cell.seeds):
-        start = _deployed_digest(deployed.policy, deployed.estimator, k)  # before any update
+        policy_k, estimator_k = _seed_k(deployed.policy, deployed.estimator, k)
+        start = digest(policy_k, estimator_k)  # before any update trains the copies
         run = Run(cell.data.env_id, cell.method, sigma, seed, cfg.kappa_threshold, cfg.episodes)
         spec = build_run(
             cfg,
             run,
             train.data,
             train.density,
-            select_model(deployed.policy, k),
+            policy_k,
             select_model(discriminator.value.carry.disc, k),
             bc_weights(discriminator.value.carry.d[k]),
             _online_options(cell),
-            estimator=deployed.estimator.for_seed(k) if deployed.estimator is not None else None,
+            estimator=estimator_k,
         )
         result = run_episodes(spec, None, desc=f"{cell.label} seed {seed}")
         runs[str(seed)] = {
