@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# A test file per worker (its fixtures are built once), on up to 4 cores, one thread each: BLAS and torch
+# threads spinning beside another worker cost more than they gain on the tests' small tensors.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+	  $(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
 
 run: $(STAMP)
 	PATH=$(BIN):$$PATH $(BIN)/dvc repro
