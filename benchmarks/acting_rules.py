@@ -1,6 +1,7 @@
 """Probe (issue 15): what acting on the filter's posterior changes in a Kalman policy's action, its direction
-or its length. ccil-kalman's policies of one seed block and their filter (the paper grid's, trained from its
-cached models if this probe's cache lacks them) act on tuning episodes under `raw` noise by each rule:
+or its length. A method's policies of one seed block and their filter (ccil-kalman's by default; the paper
+grid's, trained from its cached models if this probe's cache lacks them) act on tuning episodes under `raw`
+noise by each rule:
 
 - x̂: μ(x̂), ccil-kalman's rule;
 - average: the mean of μ over the filter's cubature points, c = 1.5 (ccil-kalman-posterior's rule);
@@ -8,9 +9,12 @@ cached models if this probe's cache lacks them) act on tuning episodes under `ra
 - x̂ × 0.93: a uniform shrink about as large as the average's mean one.
 
     .venv/bin/python benchmarks/acting_rules.py [--env Walker2d-v5] [--sigmas 0.1 0.2] [--episodes 10]
+        [--method bc-expert --filter simulator] [--rules x̂ average]
 
 On Hopper the average's gain is its length, on Walker2d its loss is too (docs/kalman.md, "What the posterior
-average changes").
+average changes"). `--filter simulator` gives the policies ccil-kalman-sim's filter instead of their own (the
+env's simulator as the process model, its settings), so a method without a filter (bc-expert) can be probed
+too (docs/kalman.md, "The posterior on the simulator's filter").
 """
 
 from __future__ import annotations
@@ -28,10 +32,12 @@ from rail.config import load_params
 from rail.envs import ObservationNoise, d4rl_score, episode_seed, make_env
 from rail.grid import tasks
 from rail.grid.spec import data_spec, dynamics_cell, filter_dynamics_cell, offline_cell
-from rail.methods.offline import Fitted, TrainingSet, fit
+from rail.methods.offline import Fitted, TrainingSet, fit, method_settings
+from rail.methods.offline.bc_kalman import acting_on
+from rail.models.kalman import fit_kalman
 from rail.models.numpy_nets import NumpyPolicy
 
-METHOD, SPREAD = "ccil-kalman", 1.5
+SPREAD = 1.5  # c, ccil-kalman-posterior's spread of the cubature points (its Settings)
 Rule = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (μ(x̂), the average), both clipped -> action
 
 
@@ -53,30 +59,48 @@ def _padded(text: str, width: int) -> str:
     return text + " " * (width - sum(not unicodedata.combining(c) for c in text))
 
 
-def fitted_policies(env_id: str, seeds: tuple[int, ...], cache: str) -> Fitted:
-    """ccil-kalman fitted on the grid's data set and models of `seeds`, kept in `cache/probe/`."""
+def fitted_policies(
+    method: str, env_id: str, seeds: tuple[int, ...], cache: str
+) -> tuple[Fitted, TrainingSet]:
+    """`method` fitted on the grid's data set and models of `seeds` (kept in `cache/probe/`), and that set."""
     params = load_params()
     data = data_spec(params, env_id)
-    cell = offline_cell(params, data, METHOD, seeds)
-    path = Path(cache) / "probe" / f"{cell.key}.pt"
-    if path.exists():
-        return torch.load(path, weights_only=False)  # this probe's own file, written below
+    cell = offline_cell(params, data, method, seeds)
     prepared = tasks.timed(str(Path.cwd()), 1, tasks.prepare, data, cache)
-    upstream = [dynamics_cell(params, data, METHOD, seeds), filter_dynamics_cell(params, data, METHOD, seeds)]
-    models = [tasks.cached(cache, "dynamics", c, prepared).carry for c in upstream]
     base = prepared.value.carry
+    path = Path(cache) / "probe" / f"{cell.key}.pt"
+    if path.exists():  # this probe's own file, written below
+        return torch.load(path, weights_only=False), TrainingSet(base.data, base.density)
+    upstream = [dynamics_cell(params, data, method, seeds), filter_dynamics_cell(params, data, method, seeds)]
+    models = [None if c is None else tasks.cached(cache, "dynamics", c, prepared).carry for c in upstream]
     train = TrainingSet(base.data, base.density, {}, *models)
     options = tasks._options(cell)
-    fitted = fit(METHOD, train, tasks._group("policy", cell), seeds=list(seeds), options=options, desc=METHOD)
+    fitted = fit(method, train, tasks._group("policy", cell), seeds=list(seeds), options=options, desc=method)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(fitted, path)
-    return fitted
+    return fitted, train
 
 
-def rollouts(fitted: Fitted, env_id: str, rule: Rule, sigma: float, episodes: int) -> dict[str, np.ndarray]:
+def on_simulator_filter(fitted: Fitted, train: TrainingSet) -> Fitted:
+    """`fitted`'s policies acting on ccil-kalman-sim's filter (its settings from params.yaml)."""
+    options = method_settings("ccil-kalman-sim", load_params().methods)
+    spec = fit_kalman(
+        train.data,
+        train.train,
+        None,
+        min_rate=options.min_rate,
+        q_scale=options.process_noise_scale,
+        n_seeds=fitted.policy.n_seeds,
+    )
+    return acting_on(fitted, spec, {})
+
+
+def rollouts(
+    fitted: Fitted, env_id: str, rule: Rule, sigma: float, episodes: int, spread: float = SPREAD
+) -> dict[str, np.ndarray]:
     """Scores, lengths, falls and mean |action| (seeds, episodes) of the policies acting by `rule`."""
     mu = NumpyPolicy(fitted.policy)
-    estimator = dataclasses.replace(fitted.estimator, posterior_spread=SPREAD, posterior_pairs=0).start()
+    estimator = dataclasses.replace(fitted.estimator, posterior_spread=spread, posterior_pairs=0).start()
     n = fitted.policy.n_seeds
     envs = [
         [ObservationNoise(make_env(env_id), sigma=sigma, space="raw") for _ in range(episodes)]
@@ -112,18 +136,29 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--cache", default="data/grid")
+    parser.add_argument("--method", default="ccil-kalman", help="whose policies (and filter) act")
+    parser.add_argument("--filter", choices=["own", "simulator"], default="own")
+    parser.add_argument("--rules", nargs="+", choices=list(RULES), default=list(RULES))
+    parser.add_argument("--spread", type=float, default=SPREAD, help="c, the cubature points' spread")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    fitted = fitted_policies(args.env, tuple(args.seeds), args.cache)
+    fitted, train = fitted_policies(args.method, args.env, tuple(args.seeds), args.cache)
+    if args.filter == "simulator":
+        fitted = on_simulator_filter(fitted, train)
+    elif fitted.estimator is None:
+        parser.error(
+            f"{args.method}'s policies act on the observation: give them a filter (--filter simulator)"
+        )
     print(
-        f"{args.env}, {METHOD}'s policies of seeds {args.seeds}, raw noise, {args.episodes} tuning episodes each"
+        f"{args.env}, {args.method}'s policies of seeds {args.seeds} on the {args.filter} filter, raw noise, "
+        f"{args.episodes} tuning episodes each, c = {args.spread}"
     )
     print(
         "σ     rule                                score  per seed                        steps  falls  |a|"
     )
     for sigma in args.sigmas:
-        for name, rule in RULES.items():
-            run = rollouts(fitted, args.env, rule, sigma, args.episodes)
+        for name in args.rules:
+            run = rollouts(fitted, args.env, RULES[name], sigma, args.episodes, args.spread)
             per_seed = np.round(run["scores"].mean(1), 1)
             print(
                 f"{sigma:<5} {_padded(name, 34)} {run['scores'].mean():6.1f}  {per_seed!s:30} {run['steps'].mean():6.0f}"
