@@ -34,7 +34,7 @@ from rail.grid import tasks
 from rail.grid.spec import data_spec, dynamics_cell, filter_dynamics_cell, offline_cell
 from rail.methods.offline import Fitted, TrainingSet, fit, method_settings
 from rail.methods.offline.bc_kalman import acting_on
-from rail.models.kalman import fit_kalman
+from rail.methods.offline.ccil_kalman_sim import simulator_filter
 from rail.models.numpy_nets import NumpyPolicy
 
 SPREAD = 1.5  # c, ccil-kalman-posterior's spread of the cubature points (its Settings)
@@ -84,15 +84,7 @@ def fitted_policies(
 def on_simulator_filter(fitted: Fitted, train: TrainingSet) -> Fitted:
     """`fitted`'s policies acting on ccil-kalman-sim's filter (its settings from params.yaml)."""
     options = method_settings("ccil-kalman-sim", load_params().methods)
-    spec = fit_kalman(
-        train.data,
-        train.train,
-        None,
-        min_rate=options.min_rate,
-        q_scale=options.process_noise_scale,
-        n_seeds=fitted.policy.n_seeds,
-    )
-    return acting_on(fitted, spec, {})
+    return acting_on(fitted, simulator_filter(train, options, fitted.policy.n_seeds), {})
 
 
 def rollouts(

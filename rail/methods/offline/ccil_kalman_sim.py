@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from rail.config import PolicyConfig, _check
 from rail.methods.offline import Fitted, TrainingSet, bc_kalman, ccil, ccil_kalman
-from rail.models.kalman import fit_kalman
+from rail.models.kalman import KalmanSpec, fit_kalman
 
 DISCRIMINATOR = None
 
@@ -42,12 +42,17 @@ def fit(
     train: TrainingSet, cfg: PolicyConfig, *, seeds: list[int], weighting: str, options: Settings, desc: str
 ) -> Fitted:
     fitted = ccil.fit(train, cfg, seeds=seeds, weighting=weighting, options=options.ccil, desc=desc)
-    spec = fit_kalman(
+    spec = simulator_filter(train, options, len(seeds))
+    return bc_kalman.acting_on(fitted, spec, {"kalman": bc_kalman.measured(spec)})
+
+
+def simulator_filter(train: TrainingSet, options: Settings, n_seeds: int) -> KalmanSpec:
+    """The Kalman estimator of train's env with its simulator as the process model, for `n_seeds` policies."""
+    return fit_kalman(
         train.data,
         train.train,
         None,
         min_rate=options.min_rate,
         q_scale=options.process_noise_scale,
-        n_seeds=len(seeds),
+        n_seeds=n_seeds,
     )
-    return bc_kalman.acting_on(fitted, spec, {"kalman": bc_kalman.measured(spec)})
