@@ -14,7 +14,8 @@ noise by each rule:
 On Hopper the average's gain is its length, on Walker2d its loss is too (docs/kalman.md, "What the posterior
 average changes"). `--filter simulator` gives the policies ccil-kalman-sim's filter instead of their own (the
 env's simulator as the process model, its settings), so a method without a filter (bc-expert) can be probed
-too (docs/kalman.md, "The posterior on the simulator's filter").
+too (docs/kalman.md, "The posterior on the simulator's filter"); CCIL's policies on that filter are
+`--method ccil-kalman-sim`.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from rail.config import load_params
 from rail.envs import ObservationNoise, d4rl_score, episode_seed, make_env
 from rail.grid import tasks
 from rail.grid.spec import data_spec, dynamics_cell, filter_dynamics_cell, offline_cell
-from rail.methods.offline import Fitted, TrainingSet, fit, method_settings
+from rail.methods.offline import Fitted, TrainingSet, fit, method_settings, needs_filter_dynamics
 from rail.methods.offline.bc_kalman import acting_on
 from rail.methods.offline.ccil_kalman_sim import simulator_filter
 from rail.models.numpy_nets import NumpyPolicy
@@ -134,6 +135,12 @@ def main() -> None:
     parser.add_argument("--spread", type=float, default=SPREAD, help="c, the cubature points' spread")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.filter == "simulator" and needs_filter_dynamics(
+        args.method, method_settings(args.method, load_params().methods)
+    ):  # its own filter's process model would be trained only to be replaced
+        parser.error(
+            f"{args.method} learns a filter of its own: probe its -sim variant (e.g. ccil-kalman-sim)"
+        )
     fitted, train = fitted_policies(args.method, args.env, tuple(args.seeds), args.cache)
     if args.filter == "simulator":
         fitted = on_simulator_filter(fitted, train)
