@@ -173,12 +173,12 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(
     builds = sum(c["task"] == "prepare" for c in store.costs())
     lost = next(c for c in first.cells if c.kind == "offline" and c.method == "rail")
     store.path(lost).unlink()  # as if the grid had stopped before this cell
-    text = plan_text(plan(paper, params, store), params, store, workers=2)
-    assert "26 / 27 cells done" in text
-    # what is left, by env, task and method: the lost cell's training, its data set and its discriminator
+    text = plan_text(plan(paper, params, store), params, store, workers=2, cache=paper.cache)
+    assert "26 / 27 cells done; the rest is 3 tasks" in text
+    # what is left to compute: the lost cell's training; its data set and discriminator are this node's cache's
     left = text.split("the dearest left, by env, task and method:\n")[1].splitlines()[:-1]
-    assert sorted(line.split()[1] for line in left) == ["discriminate", "offline", "prepare"]
-    assert any(f"{lost.data.env_id}" in line and "offline rail " in line for line in left)
+    assert [line.split()[1:3] for line in left] == [["offline", "rail"]]
+    assert text.endswith("; 2 read from this node's cache)")
     lines: list[str] = []
     second = run_grid(paper, params, LocalExecutor(), log=lines.append)
     assert [c.key for c in second.missing] == [lost.key]

@@ -72,6 +72,19 @@ class Plan:
     missing: list[Cell]
     tasks: list[Task] = field(default_factory=list)
 
+    @property
+    def feeds(self) -> set[str]:
+        """The keys of the tasks whose values other tasks take (the models `tasks.cached` keeps)."""
+        return {d for task in self.tasks for d in task.deps if d}
+
+
+def in_node_cache(task: Task, feeds: set[str], cache: str) -> bool:
+    """Whether this node's cache holds `task`'s value (a data set, or a model that tasks in `feeds` take), so
+    that running it costs only a read."""
+    if task.cell is None:
+        return tasks.data_path(cache, task.data).exists()
+    return task.key in feeds and tasks.model_path(cache, task.cell).exists()
+
 
 def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
     cells = paper_cells(paper, params)
@@ -171,7 +184,7 @@ def run_grid(
     costs = store.costs()
     estimate = {task.key: estimate_seconds(task, params, costs)[0] for task in work.tasks}
     pace = Pace()
-    feeds = {d for task in work.tasks for d in task.deps if d}  # tasks whose values other tasks take
+    feeds = work.feeds
     done: dict[str, Future] = {}  # key -> the finished task's future (its value feeds its dependants)
     failed: dict[str, str] = {}
     queue, running = list(work.tasks), {}
@@ -285,9 +298,10 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
 PLAN_ROWS = 12  # (env, task, method) rows `--plan` lists
 
 
-def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> str:
-    """`rail paper --plan`: done / missing cells per kind and env, and the estimated time of the rest."""
-    costs = store.costs()
+def plan_text(work: Plan, params: Params, store: ResultStore, workers: int, cache: str) -> str:
+    """`rail paper --plan`: done / missing cells per kind and env, and the estimated time of the rest (a task
+    whose value is in this node's cache `cache` costs nothing)."""
+    costs, feeds = store.costs(), work.feeds
     lines = ["kind           env              done  missing"]
     groups: dict[tuple[str, str], list[int]] = {}
     missing = {c.key for c in work.missing}
@@ -298,6 +312,9 @@ def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> s
     total, sources = 0.0, collections.Counter()
     left_by: dict[tuple[str, str], list[float]] = {}  # (env, "task method") -> [tasks, seconds]
     for task in work.tasks:
+        if in_node_cache(task, feeds, cache):
+            sources["cached"] += 1
+            continue
         seconds, source = estimate_seconds(task, params, costs)
         total += seconds
         sources[source] += 1
@@ -317,7 +334,9 @@ def plan_text(work: Plan, params: Params, store: ResultStore, workers: int) -> s
         f"{len(work.cells) - len(work.missing)} / {len(work.cells)} cells done; the rest is {len(work.tasks)} "
         f"tasks ≈ {total / 3600:.1f} CPU-hours, ≈ {total / 3600 / workers:.1f} h on {workers} worker{'s' * (workers != 1)} "
         f"(estimated from {len(costs)} measured costs: {sources['measured']} task(s) of the same env and method, "
-        f"{sources['other envs']} of the method on other envs, {sources['budget']} from the budget)"
+        f"{sources['other envs']} of the method on other envs, {sources['budget']} from the budget"
+        + (f"; {sources['cached']} read from this node's cache" if sources["cached"] else "")
+        + ")"
     )
     return "\n".join(lines)
 

@@ -103,7 +103,7 @@ def prepare(spec: Any, cache: str) -> Output:
     """An env's data set (demos + density model), from this node's cache `cache/<key>/` or built into it.
     The cache is scratch, never versioned; either way the arrays are read back from its files."""
     folder = Path(cache) / spec.key
-    hit = (folder / "summary.json").exists()
+    hit = data_path(cache, spec).exists()
     if not hit:
         _build_data(spec, folder)
     data = load_offline(folder / spec.env_id, spec.env_id)
@@ -124,12 +124,22 @@ def _build_data(spec: Any, folder: Path) -> None:
         (work / "summary.json").write_text(json.dumps(record, indent=1) + "\n")
 
 
+def model_path(cache: str, cell: Any) -> Path:
+    """Where `cached` keeps `cell`'s model on this node."""
+    return Path(cache) / "models" / f"{cell.key}.pt"
+
+
+def data_path(cache: str, spec: Any) -> Path:
+    """The file whose presence says `prepare` built `spec`'s data set on this node."""
+    return Path(cache) / spec.key / "summary.json"
+
+
 def cached(cache: str, name: str, cell: Any, *inputs: Timed | None) -> Output:
     """Task `name` of `cell`, its Output read from this node's cache `cache/models/<cell key>.pt` when an
     earlier grid run left it there, else computed and saved: a restarted grid does not train again the models
     (discriminators, dynamics models, the policies online cells start from) that later tasks take. The key is
     the cell's whole configuration; the cache is scratch, never versioned."""
-    path = Path(cache) / "models" / f"{cell.key}.pt"
+    path = model_path(cache, cell)
     if path.exists():
         output = torch.load(path, weights_only=False)  # this node's own file, written below
         return Output(output.stored, output.carry, {"cached": True})

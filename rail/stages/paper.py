@@ -34,7 +34,7 @@ def run_paper(
         raise RailError(f"--workers {workers}: must be at least 1")
     workers = workers or default_workers()
     if plan_only:
-        return plan_text(plan(todo, params, store), params, store, workers)
+        return plan_text(plan(todo, params, store), params, store, workers, todo.cache)
     computed = 0
     if not report_only:
         runner = make_executor(executor, num_cpus=workers)  # type: ignore[arg-type]
