@@ -181,10 +181,12 @@ def run_grid(
         f"paper grid: {len(work.cells)} cells, {len(work.cells) - len(work.missing)} done, "
         f"{len(work.missing)} to compute in {len(work.tasks)} tasks on the {executor.name} executor"
     )
-    costs = store.costs()
-    estimate = {task.key: estimate_seconds(task, params, costs)[0] for task in work.tasks}
+    costs, feeds = store.costs(), work.feeds
+    estimate = {  # what a task served by this node's cache costs is a read
+        task.key: 0.0 if in_node_cache(task, feeds, paper.cache) else estimate_seconds(task, params, costs)[0]
+        for task in work.tasks
+    }
     pace = Pace()
-    feeds = work.feeds
     done: dict[str, Future] = {}  # key -> the finished task's future (its value feeds its dependants)
     failed: dict[str, str] = {}
     queue, running = list(work.tasks), {}
