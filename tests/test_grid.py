@@ -177,7 +177,7 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(
     assert "26 / 27 cells done; the rest is 3 tasks" in text
     # what is left to compute: the lost cell's training; its data set and discriminator are this node's cache's
     left = text.split("the dearest left, by env, task and method:\n")[1].splitlines()[:-1]
-    assert [line.split()[1:3] for line in left] == [["offline", "rail"]]
+    assert [line.split()[:3] for line in left] == [[lost.data.env_id, "offline", "rail"]]
     assert text.endswith("; 2 read from this node's cache)")
     lines: list[str] = []
     second = run_grid(paper, params, LocalExecutor(), log=lines.append)

@@ -78,12 +78,17 @@ class Plan:
         return {d for task in self.tasks for d in task.deps if d}
 
 
+def keeps_model(task: Task, feeds: set[str]) -> bool:
+    """Whether `task` computes a model that tasks in `feeds` take, which `tasks.cached` keeps on the node."""
+    return task.cell is not None and task.key in feeds
+
+
 def in_node_cache(task: Task, feeds: set[str], cache: str) -> bool:
-    """Whether this node's cache holds `task`'s value (a data set, or a model that tasks in `feeds` take), so
-    that running it costs only a read."""
+    """Whether this node's cache holds `task`'s value (a data set, or a kept model), so that running it costs
+    only a read."""
     if task.cell is None:
         return tasks.data_path(cache, task.data).exists()
-    return task.key in feeds and tasks.model_path(cache, task.cell).exists()
+    return keeps_model(task, feeds) and tasks.model_path(cache, task.cell).exists()
 
 
 def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
@@ -203,7 +208,7 @@ def run_grid(
                 payload = (task.cell,) if task.cell is not None else (task.data, paper.cache)
                 args = (*payload, *(done[d] if d else None for d in task.deps))
                 fn = getattr(tasks, task.name)
-                if task.cell is not None and task.key in feeds:  # a model later tasks take: node-cached
+                if keeps_model(task, feeds):
                     fn, args = tasks.cached, (paper.cache, task.name, *args)
                 future = executor.submit(tasks.timed, root_dir, threads, fn, *args, num_cpus=threads)
                 running[id(future)] = (future, task)
