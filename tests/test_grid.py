@@ -161,6 +161,40 @@ def computed_grid(agents_dir: Path, tmp_path_factory: pytest.TempPathFactory) ->
 
 
 @pytest.mark.agents
+def test_a_lost_online_cell_trains_its_stored_offline_policies_again_without_evaluating_them(
+    agents_dir: Path, computed_grid: tuple[Path, Plan], tmp_path: Path
+) -> None:
+    computed, first = computed_grid
+    shutil.copytree(computed, tmp_path, dirs_exist_ok=True)
+    params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
+    store = ResultStore(Path(paper.results))
+    lost = next(c for c in first.cells if c.kind == "online" and c.method == "frozen")
+    start = next(
+        c for c in first.cells if c.kind == "offline" and c.method == "rail" and c.seeds == lost.seeds
+    )
+    files = {c.key: store.path(c).read_bytes() for c in (lost, start)}
+    store.path(lost).unlink()
+    shutil.rmtree(Path(paper.cache) / "models")  # a node that never trained them (the data set stays)
+    lines: list[str] = []
+    run_grid(paper, params, LocalExecutor(), log=lines.append)
+    names = [line.split("]")[1].split()[0] for line in lines[1:]]
+    assert sorted(names) == ["discriminate", "online", "prepare", "train"]
+    assert (
+        store.path(lost).read_bytes() == files[lost.key]
+    )  # the same policies: the same runs, on one machine
+    assert store.path(start).read_bytes() == files[start.key]  # the stored scores stay as they were
+    assert [c["method"] for c in store.costs() if c["task"] == "train"] == ["rail"]
+    models = Path(paper.cache) / "models"
+    assert (models / f"{start.key}.train.pt").exists() and not (models / f"{start.key}.pt").exists()
+    store.path(start).unlink()  # now the offline cell is lost: `train`'s file lacks its evaluation
+    lines.clear()
+    run_grid(paper, params, LocalExecutor(), log=lines.append)
+    assert [line.split("]")[1].split()[0] for line in lines[1:]] == ["prepare", "discriminate", "offline"]
+    assert "(from this node's cache)" not in lines[3]
+    assert store.path(start).read_bytes() == files[start.key]
+
+
+@pytest.mark.agents
 def test_an_interrupted_grid_computes_only_the_missing_cells(
     agents_dir: Path, computed_grid: tuple[Path, Plan], tmp_path: Path
 ) -> None:

@@ -2,8 +2,10 @@
 executor (in-process or Ray), and stores each result as it arrives. Only the driver writes files.
 
 Tasks: `prepare` (an env's demos + density, once per data set), `discriminate` (a method's discriminator on
-a seed block, shared by every method weighted by it), then the cells: `offline` (train + evaluate), `tsne`,
-`demonstrator` (the expert agent under the protocol).
+a seed block, shared by every method weighted by it), `dynamics` (the models CCIL and the Kalman filters
+take), then the cells: `offline` (train + evaluate), `online`, `tsne`, `demonstrator` (the expert agent
+under the protocol). An online cell whose offline cell is stored has its policies from `train` (`offline`
+without the evaluation): a node whose cache lacks them trains them again, and their scores are stored.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from rail.methods.online import DEFAULT_START, start_method
 
 @dataclass(frozen=True)
 class Task:
-    name: str  # prepare | discriminate | offline | online | tsne | demonstrator (rail.grid.tasks)
+    name: str  # prepare | discriminate | dynamics | offline | train | online | tsne | demonstrator (rail.grid.tasks)
     data: DataSpec
     cell: Cell | None = None  # the cell whose result this task's value is (none for prepare)
     deps: tuple[str | None, ...] = ()  # keys of the tasks whose values it takes, in its function's order
@@ -88,7 +90,9 @@ def in_node_cache(task: Task, feeds: set[str], cache: str) -> bool:
     only a read."""
     if task.cell is None:
         return tasks.data_path(cache, task.data).exists()
-    return keeps_model(task, feeds) and tasks.model_path(cache, task.cell).exists()
+    return keeps_model(task, feeds) and any(
+        p.exists() for p in tasks.model_paths(cache, task.name, task.cell)
+    )
 
 
 def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
@@ -102,7 +106,8 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
             result.tasks.append(task)
 
     def need_offline(cell: Cell) -> None:
-        """An offline cell's task and what it needs: its discriminator and dynamics models, if any."""
+        """An offline cell's task and what it needs: its discriminator and dynamics models, if any. A cell
+        stored already is trained again without its evaluation, for the online cells starting from it."""
         disc = _discriminator_of(cell, params)
         dynamics = dynamics_cell(params, cell.data, cell.method, cell.seeds)
         filtering = filter_dynamics_cell(params, cell.data, cell.method, cell.seeds)
@@ -111,14 +116,15 @@ def plan(paper: PaperConfig, params: Params, store: ResultStore) -> Plan:
             if upstream is not None:
                 need(Task(name, cell.data, upstream, (cell.data.key,)))
         keys = tuple(upstream.key if upstream else None for upstream, _ in upstreams)
-        need(Task("offline", cell.data, cell, (cell.data.key, *keys)))
+        name = "train" if store.has(cell) else "offline"
+        need(Task(name, cell.data, cell, (cell.data.key, *keys)))
 
     for cell in result.missing:
         data = cell.data.key
         need(Task("prepare", cell.data))
         if cell.kind == "offline":
             need_offline(cell)
-        elif cell.kind == "online":  # its policies: their offline cell again, even where it is stored
+        elif cell.kind == "online":  # its policies: their offline cell's, trained again where it is stored
             start, disc = _offline_start(cell, params), _discriminator_of(cell, params)
             need_offline(start)
             need(Task("discriminate", cell.data, disc, (data,)))  # RAIL's, whatever the policy
@@ -283,6 +289,8 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
     its own updates, which the budget's one rate for every method misjudges up to 10×, e.g. DWBC's), else from
     the budget."""
     measured, seeds = median_costs(costs, task.name), max(task.seeds, 1)
+    if task.name == "train" and (task.method, task.env_id) not in measured:
+        measured = median_costs(costs, "offline")  # none yet: its offline task's, which also evaluates
     if (task.method, task.env_id) in measured:
         return measured[task.method, task.env_id] * seeds, "measured"
     elsewhere = [
@@ -292,7 +300,7 @@ def estimate_seconds(task: Task, params: Params, costs: list[dict[str, Any]]) ->
     ]
     if elsewhere:
         return statistics.median(elsewhere) * seeds, "other envs"
-    if task.name == "offline":
+    if task.name in ("offline", "train"):
         per_seed = params.policy.steps / GUESS_UPDATES_PER_S["policy"] + GUESS_SECONDS["evaluate_per_seed"]
         return per_seed * task.seeds, "budget"
     if task.name == "discriminate":

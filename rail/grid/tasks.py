@@ -28,6 +28,7 @@ from rail.io import atomic_dir
 from rail.methods.density import DensityModel, build_density
 from rail.methods.discriminator import fit_discriminator
 from rail.methods.offline import (
+    Fitted,
     TrainingSet,
     fit,
     method_module,
@@ -124,9 +125,13 @@ def _build_data(spec: Any, folder: Path) -> None:
         (work / "summary.json").write_text(json.dumps(record, indent=1) + "\n")
 
 
-def model_path(cache: str, cell: Any) -> Path:
-    """Where `cached` keeps `cell`'s model on this node."""
-    return Path(cache) / "models" / f"{cell.key}.pt"
+def model_paths(cache: str, name: str, cell: Any) -> list[Path]:
+    """Where task `name` may find `cell`'s model on this node, the file `cached` writes last. An `offline`
+    task's file serves `train` too (the same policies, with their evaluation), never the other way round."""
+    folder = Path(cache) / "models"
+    if name == "train":
+        return [folder / f"{cell.key}.pt", folder / f"{cell.key}.train.pt"]
+    return [folder / f"{cell.key}.pt"]
 
 
 def data_path(cache: str, spec: Any) -> Path:
@@ -139,11 +144,13 @@ def cached(cache: str, name: str, cell: Any, *inputs: Timed | None) -> Output:
     earlier grid run left it there, else computed and saved: a restarted grid does not train again the models
     (discriminators, dynamics models, the policies online cells start from) that later tasks take. The key is
     the cell's whole configuration; the cache is scratch, never versioned."""
-    path = model_path(cache, cell)
-    if path.exists():
-        output = torch.load(path, weights_only=False)  # this node's own file, written below
-        return Output(output.stored, output.carry, {"cached": True})
+    paths = model_paths(cache, name, cell)
+    for kept in paths:
+        if kept.exists():
+            output = torch.load(kept, weights_only=False)  # this node's own file, written below
+            return Output(output.stored, output.carry, {"cached": True})
     output = globals()[name](cell, *inputs)
+    path = paths[-1]
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(".partial")
     torch.save(output, partial)
@@ -191,21 +198,12 @@ def offline(
     filter_dynamics: Timed | None = None,
 ) -> Output:
     """Train a method's seed block and evaluate it under the protocol; the policies go on (online cells)."""
-    base = prepared.value.carry
-    d = {}
-    if discriminator is not None:
-        d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
-    shared = [x.value.carry if x is not None else None for x in (dynamics, filter_dynamics)]
-    train = TrainingSet(base.data, base.density, d, *shared)
-    policy_cfg = _group("policy", cell)
-    fitted = fit(
-        cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label
-    )
+    fitted = _fit_offline(cell, prepared, discriminator, dynamics, filter_dynamics)
     results = evaluate_protocol(
         fitted.policy,
         cell.data.env_id,
         _group("evaluate", cell),
-        base.density.obs_std,
+        prepared.value.carry.density.obs_std,
         desc=cell.label,
         estimator=fitted.estimator,
     )
@@ -215,9 +213,47 @@ def offline(
         "final": fitted.log[-1],  # the method's last log row (e.g. DWBC's d on each side)
         "extra": _plain(fitted.extra),  # what else it measured (CCIL's labels, its dynamics model's errors)
         "evaluation": results,
-        "deployed": [digest(*_seed_k(fitted.policy, fitted.estimator, k)) for k in range(len(cell.seeds))],
+        "deployed": _deployed(fitted, cell),
     }
     return Output(stored, fitted)
+
+
+def train(
+    cell: Any,
+    prepared: Timed,
+    discriminator: Timed | None = None,
+    dynamics: Timed | None = None,
+    filter_dynamics: Timed | None = None,
+) -> Output:
+    """`offline` without the evaluation: the policies of a cell whose result is stored already, for the
+    online cells that start from them (the stored result keeps what they scored and what they were)."""
+    fitted = _fit_offline(cell, prepared, discriminator, dynamics, filter_dynamics)
+    return Output({"deployed": _deployed(fitted, cell)}, fitted)
+
+
+def _fit_offline(
+    cell: Any,
+    prepared: Timed,
+    discriminator: Timed | None,
+    dynamics: Timed | None,
+    filter_dynamics: Timed | None,
+) -> Fitted:
+    """An offline cell's policies (and estimator), trained on its data set and the models it takes."""
+    base = prepared.value.carry
+    d = {}
+    if discriminator is not None:
+        d[needs_discriminator(cell.method)] = discriminator.value.carry.d.astype(np.float32)
+    shared = [x.value.carry if x is not None else None for x in (dynamics, filter_dynamics)]
+    train = TrainingSet(base.data, base.density, d, *shared)
+    policy_cfg = _group("policy", cell)
+    return fit(
+        cell.method, train, policy_cfg, seeds=list(cell.seeds), options=_options(cell), desc=cell.label
+    )
+
+
+def _deployed(fitted: Fitted, cell: Any) -> list[str]:
+    """The digest of what each seed of the block acts with."""
+    return [digest(*_seed_k(fitted.policy, fitted.estimator, k)) for k in range(len(cell.seeds))]
 
 
 def _seed_k(policy: Any, estimator: Any, k: int) -> tuple[Any, Any]:
