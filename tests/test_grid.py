@@ -160,14 +160,24 @@ def computed_grid(agents_dir: Path, tmp_path_factory: pytest.TempPathFactory) ->
     )
 
 
+def _copy_of(computed: Path, root: Path, agents_dir: Path) -> tuple[Params, PaperConfig, ResultStore]:
+    """The computed tiny grid copied under `root` (results and node cache), with its params, paper and store."""
+    shutil.copytree(computed, root, dirs_exist_ok=True)
+    paper = tiny_paper(root / "results")
+    return tiny_params(agents_dir), paper, ResultStore(Path(paper.results))
+
+
+def _task_names(lines: list[str]) -> list[str]:
+    """The task of each `[i/n] task …` line a grid run logged after its header."""
+    return [line.split("]")[1].split()[0] for line in lines[1:]]
+
+
 @pytest.mark.agents
 def test_a_lost_online_cell_trains_its_stored_offline_policies_again_without_evaluating_them(
     agents_dir: Path, computed_grid: tuple[Path, Plan], tmp_path: Path
 ) -> None:
     computed, first = computed_grid
-    shutil.copytree(computed, tmp_path, dirs_exist_ok=True)
-    params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
-    store = ResultStore(Path(paper.results))
+    params, paper, store = _copy_of(computed, tmp_path, agents_dir)
     lost = next(c for c in first.cells if c.kind == "online" and c.method == "frozen")
     start = next(
         c for c in first.cells if c.kind == "offline" and c.method == "rail" and c.seeds == lost.seeds
@@ -177,7 +187,7 @@ def test_a_lost_online_cell_trains_its_stored_offline_policies_again_without_eva
     shutil.rmtree(Path(paper.cache) / "models")  # a node that never trained them (the data set stays)
     lines: list[str] = []
     run_grid(paper, params, LocalExecutor(), log=lines.append)
-    names = [line.split("]")[1].split()[0] for line in lines[1:]]
+    names = _task_names(lines)
     assert sorted(names) == ["discriminate", "online", "prepare", "train"]
     assert (
         store.path(lost).read_bytes() == files[lost.key]
@@ -189,7 +199,7 @@ def test_a_lost_online_cell_trains_its_stored_offline_policies_again_without_eva
     store.path(start).unlink()  # now the offline cell is lost: `train`'s file lacks its evaluation
     lines.clear()
     run_grid(paper, params, LocalExecutor(), log=lines.append)
-    assert [line.split("]")[1].split()[0] for line in lines[1:]] == ["prepare", "discriminate", "offline"]
+    assert _task_names(lines) == ["prepare", "discriminate", "offline"]
     assert "(from this node's cache)" not in lines[3]
     assert store.path(start).read_bytes() == files[start.key]
 
@@ -199,9 +209,7 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(
     agents_dir: Path, computed_grid: tuple[Path, Plan], tmp_path: Path
 ) -> None:
     computed, first = computed_grid
-    shutil.copytree(computed, tmp_path, dirs_exist_ok=True)
-    params, paper = tiny_params(agents_dir), tiny_paper(tmp_path / "results")
-    store = ResultStore(Path(paper.results))
+    params, paper, store = _copy_of(computed, tmp_path, agents_dir)
     assert len(first.missing) == len(first.cells) == 27
     files = {c.key: store.path(c).read_bytes() for c in first.cells}
     builds = sum(c["task"] == "prepare" for c in store.costs())
@@ -217,7 +225,7 @@ def test_an_interrupted_grid_computes_only_the_missing_cells(
     second = run_grid(paper, params, LocalExecutor(), log=lines.append)
     assert [c.key for c in second.missing] == [lost.key]
     # the cell and what it needs: its data set and its discriminator, nothing else
-    assert [line.split("]")[1].split()[0] for line in lines[1:]] == ["prepare", "discriminate", "offline"]
+    assert _task_names(lines) == ["prepare", "discriminate", "offline"]
     # the data set and the discriminator were kept in this node's cache by the first run: not built again
     assert all(line.endswith("(from this node's cache)") for line in lines[1:3])
     assert "(from this node's cache)" not in lines[3]
